@@ -1,0 +1,32 @@
+# Two commands (README): `make demo` and `make test`. Both create the venv and install from pyproject.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: all venv demo test lint bench clean
+
+all: test
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/invehicle demo
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check invehicle tests tools
+
+test: $(STAMP) lint
+	$(PY) -m pytest
+
+bench: $(STAMP)
+	$(PY) tools/bench/bus.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

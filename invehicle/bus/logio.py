@@ -1,0 +1,181 @@
+"""Read and write CAN logs through python-can's readers and writers.
+
+python-can picks the format by suffix (.log candump, .asc, .blf, .trc, .csv, .mf4, and .gz of
+the text ones). What it does not do is survive a bad line: its candump reader raises out of
+its generator and the rest of the file is lost. :class:`LogReader` keeps going: it feeds
+python-can's reader through a line-counting file, and when a line cannot be parsed it records
+the line number and resumes python-can's reader on the rest of the file (hand-written: no
+library offers tolerant, line-numbered reading). Lines python-can parses "successfully" into
+nonsense (odd hex digits, a 12-bit standard ID, 9 data bytes) are caught by a shape check.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+from can.io.canutils import CanutilsLogReader
+from can.io.player import MESSAGE_READERS
+
+from ..errors import LogFormatError
+
+__all__ = ["LogProblem", "LogReader", "log_writer", "WRITE_SUFFIXES", "READ_SUFFIXES"]
+
+READ_SUFFIXES = tuple(sorted(MESSAGE_READERS))
+WRITE_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv")
+
+# candump -L: "(sec.frac) chan ID#DATA [R|T]", ID 3 or 8 hex digits; DATA hex pairs,
+# "R[dlc]" for remote frames, "#F" + hex pairs for CAN FD.
+_CANDUMP = re.compile(
+    r"^\(\d+(?:\.\d+)?\)\s+\S+\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
+    r"((?:[0-9A-Fa-f]{2}){0,8}|R\d?|#[0-9A-Fa-f](?:[0-9A-Fa-f]{2}){0,64})(?:\s+[RTrt])?$"
+)
+_FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
+
+
+@dataclass(frozen=True)
+class LogProblem:
+    """A line (or the file) that could not be read: reported with its location."""
+
+    path: str
+    line: int | None
+    problem: str
+    text: str = ""
+
+    def __str__(self) -> str:
+        where = f"{self.path}:{self.line}" if self.line is not None else self.path
+        snippet = f": {self.text[:80]!r}" if self.text else ""
+        return f"{where}: {self.problem}{snippet}"
+
+
+class _CountingLines(io.TextIOBase):
+    """A text file that remembers the number and text of the last line handed out."""
+
+    def __init__(self, file) -> None:
+        self._file = file
+        self.lineno = 0
+        self.last = ""
+
+    def __iter__(self):
+        return self
+
+    def __next__(self) -> str:
+        line = next(self._file)
+        self.lineno += 1
+        self.last = line
+        return line
+
+    def readable(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        self._file.close()
+
+
+@dataclass
+class LogReader:
+    """Iterate the messages of any python-can log; bad lines become :attr:`problems`."""
+
+    path: Path
+    problems: list[LogProblem] = field(default_factory=list)
+    problem_count: int = 0
+    max_kept_problems: int = 1000
+
+    def __post_init__(self) -> None:
+        self.path = Path(self.path)
+        if not self.path.is_file():
+            raise LogFormatError(f"{self.path}: log file not found")
+        suffixes = [s.lower() for s in self.path.suffixes]
+        real = suffixes[-2] if suffixes[-1:] == [".gz"] and len(suffixes) >= 2 else suffixes[-1:]
+        self.suffix = real if isinstance(real, str) else (real[0] if real else "")
+        if self.suffix not in MESSAGE_READERS:
+            raise LogFormatError(f"{self.path}: unknown log format {self.suffix or '(none)'!r} "
+                                 f"(known: {', '.join(READ_SUFFIXES)}, and .gz of them)")
+
+    def __iter__(self) -> Iterator[can.Message]:
+        if self.suffix == ".log":
+            yield from self._candump()
+        else:
+            yield from self._generic()
+
+    def _problem(self, line: int | None, problem: str, text: str = "") -> None:
+        self.problem_count += 1
+        if len(self.problems) < self.max_kept_problems:
+            self.problems.append(LogProblem(str(self.path), line, problem, text.strip()))
+
+    def _open_text(self):
+        if self.path.suffix.lower() == ".gz":
+            return gzip.open(self.path, "rt", encoding="ascii", errors="replace")
+        return self.path.open("r", encoding="ascii", errors="replace", newline=None)
+
+    def _candump(self) -> Iterator[can.Message]:
+        try:
+            lines = _CountingLines(self._open_text())
+        except OSError as exc:
+            raise LogFormatError(f"{self.path}: cannot read: {exc}") from exc
+        try:
+            while True:
+                reader = CanutilsLogReader(lines)
+                try:
+                    for msg in reader:
+                        text = lines.last.strip()
+                        if _CANDUMP.match(text) and _plausible(msg):
+                            yield msg
+                        else:
+                            self._problem(lines.lineno, "malformed candump line", text)
+                    return
+                except (ValueError, IndexError, TypeError, OverflowError) as exc:
+                    self._problem(lines.lineno, f"malformed candump line ({exc})", lines.last)
+                except (OSError, EOFError, UnicodeDecodeError) as exc:
+                    self._problem(lines.lineno, f"file unreadable from here on ({exc})")
+                    return
+        finally:
+            lines.close()
+
+    def _generic(self) -> Iterator[can.Message]:
+        count = 0
+        try:
+            reader = can.LogReader(self.path)
+        except Exception as exc:  # python-can raises assorted types for unreadable files
+            raise LogFormatError(f"{self.path}: cannot read: {exc}") from exc
+        try:
+            for msg in reader:
+                count += 1
+                if _plausible(msg):
+                    yield msg
+                else:
+                    self._problem(None, f"implausible message #{count}: {msg}")
+        except Exception as exc:  # a corrupt binary/text log: keep what was read, report the rest
+            self._problem(None, f"unreadable after message #{count} ({type(exc).__name__}: {exc})")
+        finally:
+            reader.stop()
+
+
+def _plausible(msg: can.Message) -> bool:
+    if msg.is_error_frame:
+        return True
+    if msg.arbitration_id > (0x1FFFFFFF if msg.is_extended_id else 0x7FF):
+        return False
+    n = len(msg.data) if msg.data is not None else 0
+    if msg.is_fd:
+        return n in _FD_LENGTHS
+    return n <= 8 and (msg.is_remote_frame or n == msg.dlc)
+
+
+def log_writer(path: str | Path) -> can.Listener:
+    """python-can's writer for ``path``'s suffix (.log candump -L, .asc, .blf, ...)."""
+    path = Path(path)
+    suffix = path.suffixes[-2].lower() if path.suffix.lower() == ".gz" and len(path.suffixes) > 1 \
+        else path.suffix.lower()
+    if suffix not in WRITE_SUFFIXES:
+        raise LogFormatError(f"{path}: cannot write {suffix or 'files without a suffix'!r} "
+                             f"(choose one of {', '.join(WRITE_SUFFIXES)})")
+    try:
+        return can.Logger(str(path))
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot write: {exc}") from exc

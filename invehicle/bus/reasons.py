@@ -1,0 +1,69 @@
+"""Why a frame was not applied, and the counters that say how often."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from enum import Enum
+
+__all__ = ["Reason", "Anomaly", "Health"]
+
+
+class Reason(str, Enum):
+    """Rejection reasons; the string values appear in stats files and logs."""
+
+    BAD_CRC = "bad_crc"  # checksum/CRC byte does not match (any E2E scheme)
+    BAD_COUNTER = "bad_counter"  # rolling counter repeated, or went backwards (late frame)
+    BAD_DLC = "bad_dlc"  # payload length differs from the DBC's
+    UNKNOWN_ID = "unknown_id"  # not in the DBC
+    DECODE_ERROR = "decode_error"  # cantools could not decode the payload
+    STALE = "stale"  # older than the last accepted frame of its message
+    ERROR_FRAME = "error_frame"  # CAN error frame
+    REMOTE_FRAME = "remote_frame"  # remote transmission request, carries no data
+    FD_FRAME = "fd_frame"  # CAN FD frame on a classic-CAN DBC message
+    OTHER_CHANNEL = "other_channel"  # on a channel the profile does not listen to
+    INVALID_VALUE = "invalid_value"  # a field's signal holds its "invalid" marker value
+
+
+@dataclass(frozen=True, slots=True)
+class Anomaly:
+    """Something odd that was survived: a counter gap or a reordered pair."""
+
+    t: float
+    message: str
+    kind: str  # "gap" (frames lost) or "reordered" (a late frame filled a gap)
+    detail: str
+
+
+@dataclass
+class Health:
+    """Counts of what a validator accepted and rejected; cheap to update on every frame."""
+
+    accepted: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    anomaly_counts: Counter = field(default_factory=Counter)
+    anomalies: list[Anomaly] = field(default_factory=list)
+    max_kept_anomalies: int = 1000
+
+    def reject(self, reason: Reason) -> None:
+        self.rejected[reason.value] += 1
+
+    def note(self, anomaly: Anomaly) -> None:
+        self.anomaly_counts[anomaly.kind] += 1
+        if len(self.anomalies) < self.max_kept_anomalies:
+            self.anomalies.append(anomaly)
+
+    def retract(self, kind: str) -> None:
+        """Undo the last anomaly of ``kind`` (a gap later explained as a reordering)."""
+        self.anomaly_counts[kind] -= 1
+        for i in range(len(self.anomalies) - 1, -1, -1):
+            if self.anomalies[i].kind == kind:
+                del self.anomalies[i]
+                break
+
+    def as_dict(self) -> dict:
+        return {
+            "accepted": self.accepted,
+            "rejected": dict(sorted(self.rejected.items())),
+            "anomalies": {k: v for k, v in sorted(self.anomaly_counts.items()) if v},
+        }

@@ -1,0 +1,1 @@
+"""Camera calibration, frame sources (folder, video, device, network stream) and sinks."""

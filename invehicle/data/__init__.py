@@ -1,0 +1,1 @@
+"""Drives on disk, clip datasets for training, importers (Udacity layout)."""

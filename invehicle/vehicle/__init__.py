@@ -1,0 +1,1 @@
+"""Vehicle profiles (which signals mean what, in SI units) and the vehicle-state estimator."""

@@ -1,0 +1,309 @@
+"""Vehicle profiles: calib/vehicles/<name>.toml says which DBC signals give the vehicle state.
+
+A profile names the DBC, the E2E protection and timing of each message, the three state fields
+(angle, speed, torque) as sums or means of signals with their units, boolean flags the safety
+layer watches (driver override, kit fault) and the steering command message. Loading checks
+every name against the DBC, so a typo is one line naming the key instead of a silent zero later.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+from cantools.database import Database
+
+from ..bus.codec import E2EConfig, MessageCodec
+from ..bus.counter import POLICIES
+from ..bus.dbc import load_dbc
+from ..bus.e2e import SCHEMES
+from ..errors import ConfigError, DbcError
+from ..paths import calib_dir, dbc_dir
+from .units import TO_SI, si_unit, to_si_factor
+
+__all__ = ["FIELDS", "FieldRule", "FlagRule", "CommandSpec", "VehicleProfile", "load_profile",
+           "profile_path"]
+
+FIELDS = ("angle", "speed", "torque")
+_COMBINE = ("sum", "mean")
+_COMMAND_KINDS = ("angle", "torque")
+
+
+@dataclass(frozen=True)
+class FieldRule:
+    """One state field: ``combine`` of ``signals`` of ``message``, times ``factor`` -> SI."""
+
+    field: str
+    message: str
+    signals: tuple[str, ...]
+    combine: str
+    unit: str
+    si_unit: str
+    factor: float
+    invalid: float | None
+
+
+@dataclass(frozen=True)
+class FlagRule:
+    name: str
+    message: str
+    signal: str
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    message: str
+    kind: str
+    value_signal: str
+    unit: str
+    factor: float  # SI value * factor^-1 = DBC value; i.e. DBC value = SI / factor
+    enable_signal: str
+    fixed: dict[str, float]
+
+
+@dataclass(frozen=True)
+class VehicleProfile:
+    name: str
+    description: str
+    path: Path
+    dbc_path: Path
+    db: Database
+    channels: tuple[str, ...] | None
+    e2e: dict[str, E2EConfig]
+    fields: dict[str, FieldRule]
+    flags: dict[str, FlagRule]
+    command: CommandSpec | None
+    override_torque: float | None
+    raw: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    def codec(self) -> MessageCodec:
+        """A fresh codec for this vehicle (each reader and writer owns one)."""
+        return MessageCodec(self.db, self.e2e)
+
+    @property
+    def watched_messages(self) -> frozenset[str]:
+        """Messages that carry fields or flags: what the vehicle state depends on."""
+        names = {r.message for r in self.fields.values()} | {f.message for f in self.flags.values()}
+        return frozenset(names)
+
+
+def profile_path(name_or_path: str | Path) -> Path:
+    """``dbw`` -> calib/vehicles/dbw.toml; a path to a .toml file is taken as is."""
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.is_file():
+        return candidate
+    return calib_dir() / "vehicles" / f"{name_or_path}.toml"
+
+
+def load_profile(name_or_path: str | Path) -> VehicleProfile:
+    path = profile_path(name_or_path)
+    if not path.is_file():
+        known = sorted(p.stem for p in (calib_dir() / "vehicles").glob("*.toml"))
+        raise ConfigError(f"vehicle profile {name_or_path!r} not found (known: {', '.join(known)})")
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    return _Builder(path, raw).build()
+
+
+class _Builder:
+    """Reads the TOML tree key by key so every error can name its key."""
+
+    def __init__(self, path: Path, raw: dict[str, Any]) -> None:
+        self.path, self.raw = path, raw
+
+    def fail(self, key: str, problem: str) -> ConfigError:
+        return ConfigError(f"{self.path}: {key}: {problem}")
+
+    def get(self, table: dict, key: str, kind: type | tuple, where: str, default: Any = ...) -> Any:
+        if key not in table:
+            if default is ...:
+                raise self.fail(f"{where}{key}", "missing")
+            return default
+        value = table[key]
+        if isinstance(value, bool) and kind in (int, float, (int, float)):
+            raise self.fail(f"{where}{key}", f"expected a number, got {value!r}")
+        if not isinstance(value, kind):
+            name = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+            raise self.fail(f"{where}{key}", f"expected {name}, got {value!r}")
+        return value
+
+    def build(self) -> VehicleProfile:
+        raw = self.raw
+        known = {"name", "description", "dbc", "dbc_strict", "channels", "e2e_defaults",
+                 "messages", "fields", "flags", "command", "override"}
+        for key in raw:
+            if key not in known:
+                raise self.fail(key, f"unknown key (known: {', '.join(sorted(known))})")
+        name = self.get(raw, "name", str, "")
+        dbc_path = self._dbc_path(self.get(raw, "dbc", str, ""))
+        try:
+            db = load_dbc(dbc_path, strict=self.get(raw, "dbc_strict", bool, "", True))
+        except DbcError as exc:
+            raise ConfigError(f"{self.path}: dbc: {exc}") from exc
+        channels = self.get(raw, "channels", list, "", None)
+        if channels is not None and not all(isinstance(c, str) for c in channels):
+            raise self.fail("channels", "expected a list of channel names")
+        e2e = self._e2e(db)
+        profile = VehicleProfile(
+            name=name, description=self.get(raw, "description", str, "", ""), path=self.path,
+            dbc_path=dbc_path, db=db, channels=tuple(channels) if channels else None, e2e=e2e,
+            fields=self._fields(db), flags=self._flags(db), command=self._command(db),
+            override_torque=self._override(), raw=raw,
+        )
+        try:
+            profile.codec()
+        except ConfigError as exc:
+            raise ConfigError(f"{self.path}: {exc}") from exc
+        return profile
+
+    def _dbc_path(self, value: str) -> Path:
+        path = Path(value)
+        if not path.is_absolute():
+            local = (self.path.parent / path)
+            path = local if local.is_file() else dbc_dir() / path
+        return path
+
+    def _message(self, db: Database, name: str, key: str):
+        try:
+            return db.get_message_by_name(name)
+        except KeyError:
+            raise self.fail(key, f"{name!r} is not a message of the DBC") from None
+
+    def _signal(self, message, name: str, key: str):
+        for sig in message.signals:
+            if sig.name == name:
+                return sig
+        raise self.fail(key, f"{name!r} is not a signal of {message.name}")
+
+    def _e2e(self, db: Database) -> dict[str, E2EConfig]:
+        defaults = self.get(self.raw, "e2e_defaults", dict, "", {})
+        messages = self.get(self.raw, "messages", dict, "", {})
+        out: dict[str, E2EConfig] = {}
+        for name, table in messages.items():
+            self._message(db, name, f"messages.{name}")
+            if not isinstance(table, dict):
+                raise self.fail(f"messages.{name}", "expected a table")
+        for message in db.messages:
+            table = messages.get(message.name, {})
+            out[message.name] = self._e2e_one(message, defaults, table)
+        return out
+
+    def _e2e_one(self, message, defaults: dict, table: dict) -> E2EConfig:
+        where = f"messages.{message.name}."
+        merged = {**defaults, **{k: v for k, v in table.items() if k not in ("period_ms", "timeout_ms")}}
+        signal_names = {s.name for s in message.signals}
+        checksum = merged.get("checksum")
+        if checksum is not None and checksum not in SCHEMES:
+            raise self.fail(where + "checksum", f"unknown scheme {checksum!r} (known: {sorted(SCHEMES)})")
+        checksum_signal = merged.get("checksum_signal")
+        counter_signal = merged.get("counter_signal")
+        policy = merged.get("counter_policy", "changed")
+        if policy not in POLICIES:
+            raise self.fail(where + "counter_policy", f"must be one of {POLICIES}")
+        explicit = message.name in (self.raw.get("messages") or {})
+        # Defaults apply where the message carries the named signals; explicit tables must.
+        if checksum_signal not in signal_names:
+            if explicit and "checksum_signal" in table:
+                raise self.fail(where + "checksum_signal", f"{checksum_signal!r} is not a signal of it")
+            checksum = checksum_signal = None
+        if counter_signal not in signal_names:
+            if explicit and "counter_signal" in table:
+                raise self.fail(where + "counter_signal", f"{counter_signal!r} is not a signal of it")
+            counter_signal = None
+        period = self.get(table, "period_ms", (int, float), where, None)
+        timeout = self.get(table, "timeout_ms", (int, float), where, None)
+        for key, value in (("period_ms", period), ("timeout_ms", timeout)):
+            if value is not None and value <= 0:
+                raise self.fail(where + key, "must be positive")
+        return E2EConfig(
+            checksum=checksum if checksum_signal else None, checksum_signal=checksum_signal,
+            counter_signal=counter_signal, counter_policy=policy,
+            period_s=None if period is None else period / 1000.0,
+            timeout_s=None if timeout is None else timeout / 1000.0,
+        )
+
+    def _fields(self, db: Database) -> dict[str, FieldRule]:
+        tables = self.get(self.raw, "fields", dict, "")
+        out = {}
+        for name, table in tables.items():
+            where = f"fields.{name}."
+            if name not in FIELDS:
+                raise self.fail(f"fields.{name}", f"unknown field (known: {', '.join(FIELDS)})")
+            if not isinstance(table, dict):
+                raise self.fail(f"fields.{name}", "expected a table")
+            message = self._message(db, self.get(table, "message", str, where), where + "message")
+            signals = self.get(table, "signals", list, where)
+            if not signals:
+                raise self.fail(where + "signals", "must name at least one signal")
+            for sig in signals:
+                if not isinstance(sig, str):
+                    raise self.fail(where + "signals", f"expected signal names, got {sig!r}")
+                self._signal(message, sig, where + "signals")
+            combine = self.get(table, "combine", str, where, "sum")
+            if combine not in _COMBINE:
+                raise self.fail(where + "combine", f"must be one of {_COMBINE}")
+            unit = self._unit(message, signals, self.get(table, "unit", str, where, None), where)
+            invalid = self.get(table, "invalid", (int, float), where, None)
+            out[name] = FieldRule(name, message.name, tuple(signals), combine, unit,
+                                  si_unit(unit), to_si_factor(unit),
+                                  None if invalid is None else float(invalid))
+        missing = [f for f in FIELDS if f not in out]
+        if missing:
+            raise self.fail("fields", f"missing {', '.join(missing)}")
+        return out
+
+    def _unit(self, message, signals: list[str], unit: str | None, where: str) -> str:
+        dbc_units = {self._signal(message, s, where + "signals").unit or None for s in signals}
+        dbc_units.discard(None)
+        if len(dbc_units) > 1:
+            raise self.fail(where + "signals", f"signals have different units {sorted(dbc_units)}")
+        dbc_unit = next(iter(dbc_units), None)
+        unit = unit or dbc_unit or "raw"
+        if unit not in TO_SI:
+            raise self.fail(where + "unit", f"unknown unit {unit!r} (known: {', '.join(TO_SI)})")
+        if dbc_unit is not None and dbc_unit != unit:
+            raise self.fail(where + "unit", f"{unit!r} contradicts the DBC's {dbc_unit!r}")
+        return unit
+
+    def _flags(self, db: Database) -> dict[str, FlagRule]:
+        out = {}
+        for name, table in self.get(self.raw, "flags", dict, "", {}).items():
+            where = f"flags.{name}."
+            if not isinstance(table, dict):
+                raise self.fail(f"flags.{name}", "expected a table")
+            message = self._message(db, self.get(table, "message", str, where), where + "message")
+            signal = self.get(table, "signal", str, where)
+            self._signal(message, signal, where + "signal")
+            out[name] = FlagRule(name, message.name, signal)
+        return out
+
+    def _command(self, db: Database) -> CommandSpec | None:
+        table = self.get(self.raw, "command", dict, "", None)
+        if table is None:
+            return None
+        where = "command."
+        message = self._message(db, self.get(table, "message", str, where), where + "message")
+        kind = self.get(table, "kind", str, where)
+        if kind not in _COMMAND_KINDS:
+            raise self.fail(where + "kind", f"must be one of {_COMMAND_KINDS}")
+        value_signal = self.get(table, "value_signal", str, where)
+        self._signal(message, value_signal, where + "value_signal")
+        unit = self._unit(message, [value_signal], self.get(table, "unit", str, where, None), where)
+        enable = self.get(table, "enable_signal", str, where)
+        self._signal(message, enable, where + "enable_signal")
+        fixed = self.get(table, "fixed", dict, where, {})
+        for sig, value in fixed.items():
+            self._signal(message, sig, where + "fixed")
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise self.fail(where + f"fixed.{sig}", f"expected a number, got {value!r}")
+        return CommandSpec(message.name, kind, value_signal, unit, to_si_factor(unit), enable,
+                           dict(fixed))
+
+    def _override(self) -> float | None:
+        table = self.get(self.raw, "override", dict, "", {})
+        value = self.get(table, "driver_torque_nm", (int, float), "override.", None)
+        return None if value is None else float(value)
