@@ -148,9 +148,13 @@ def _build_spec(message: Message, cfg: E2EConfig) -> MessageSpec:
 
 
 def _signal(message: Message, name: str | None, key: str):
+    """The E2E signal ``name``; it must be in every frame, so never multiplexed."""
     if name is None:
         raise ConfigError(f"message {message.name}: {key} is required by its E2E scheme")
     for sig in message.signals:
         if sig.name == name:
+            if sig.multiplexer_ids:
+                raise ConfigError(f"message {message.name}: {key} {name!r} is multiplexed; "
+                                  f"an E2E signal must be present in every frame")
             return sig
     raise ConfigError(f"message {message.name}: {key} {name!r} is not a signal of it")

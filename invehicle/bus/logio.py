@@ -24,7 +24,8 @@ from can.io.player import MESSAGE_READERS
 
 from ..errors import LogFormatError
 
-__all__ = ["LogProblem", "LogReader", "log_writer", "WRITE_SUFFIXES", "READ_SUFFIXES"]
+__all__ = ["LogProblem", "LogReader", "log_writer", "log_suffix", "check_writable",
+           "WRITE_SUFFIXES", "READ_SUFFIXES"]
 
 READ_SUFFIXES = tuple(sorted(MESSAGE_READERS))
 WRITE_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv")
@@ -32,9 +33,10 @@ WRITE_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv")
 # candump -L: "(sec.frac) chan ID#DATA [R|T]", ID 3 or 8 hex digits; DATA hex pairs,
 # "R[dlc]" for remote frames, "#F" + hex pairs for CAN FD.
 _CANDUMP = re.compile(
-    r"^\(\d+(?:\.\d+)?\)\s+\S+\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
-    r"((?:[0-9A-Fa-f]{2}){0,8}|R\d?|#[0-9A-Fa-f](?:[0-9A-Fa-f]{2}){0,64})(?:\s+[RTrt])?$"
+    r"^\(\d+(?:\.\d+)?\)\s+(\S+)\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
+    r"((?:[0-9A-Fa-f]{2}){0,8}|[Rr][0-8]?|#[0-9A-Fa-f](?:[0-9A-Fa-f]{2}){0,64})(?:\s+[RTrt])?$"
 )
+_CAN_ERR_FLAG = 0x20000000
 _FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
 
 
@@ -90,9 +92,7 @@ class LogReader:
         self.path = Path(self.path)
         if not self.path.is_file():
             raise LogFormatError(f"{self.path}: log file not found")
-        suffixes = [s.lower() for s in self.path.suffixes]
-        real = suffixes[-2] if suffixes[-1:] == [".gz"] and len(suffixes) >= 2 else suffixes[-1:]
-        self.suffix = real if isinstance(real, str) else (real[0] if real else "")
+        self.suffix = log_suffix(self.path)
         if self.suffix not in MESSAGE_READERS:
             raise LogFormatError(f"{self.path}: unknown log format {self.suffix or '(none)'!r} "
                                  f"(known: {', '.join(READ_SUFFIXES)}, and .gz of them)")
@@ -124,8 +124,9 @@ class LogReader:
                 try:
                     for msg in reader:
                         text = lines.last.strip()
-                        if _CANDUMP.match(text) and _plausible(msg):
-                            yield msg
+                        match = _CANDUMP.match(text)
+                        if match and _plausible(msg):
+                            yield _error_frame(msg, match)
                         else:
                             self._problem(lines.lineno, "malformed candump line", text)
                     return
@@ -156,6 +157,20 @@ class LogReader:
             reader.stop()
 
 
+def _error_frame(msg: can.Message, match: re.Match) -> can.Message:
+    """Mark every frame with the error flag (0x20000000) an error frame, keeping its channel.
+
+    python-can does so only for the bus-error class, and drops the channel and the data (the
+    error class bytes) even then.
+    """
+    channel, can_id, data = match.group(1, 2, 3)
+    if len(can_id) != 8 or not int(can_id, 16) & _CAN_ERR_FLAG:
+        return msg
+    payload = bytes.fromhex(data) if data[:1] not in ("#", "R", "r") else b""
+    return can.Message(timestamp=msg.timestamp, is_error_frame=True, channel=channel,
+                       data=payload, is_rx=msg.is_rx)
+
+
 def _plausible(msg: can.Message) -> bool:
     if msg.is_error_frame:
         return True
@@ -167,14 +182,29 @@ def _plausible(msg: can.Message) -> bool:
     return n <= 8 and (msg.is_remote_frame or n == msg.dlc)
 
 
-def log_writer(path: str | Path) -> can.Listener:
-    """python-can's writer for ``path``'s suffix (.log candump -L, .asc, .blf, ...)."""
+def log_suffix(path: str | Path) -> str:
+    """The format suffix of ``path`` (``.log`` for ``x.log.gz``), lower case."""
+    suffixes = [s.lower() for s in Path(path).suffixes]
+    if suffixes[-1:] == [".gz"] and len(suffixes) >= 2:
+        return suffixes[-2]
+    return suffixes[-1] if suffixes else ""
+
+
+def check_writable(path: str | Path) -> Path:
+    """Raise LogFormatError unless python-can can write ``path``'s format into its folder."""
     path = Path(path)
-    suffix = path.suffixes[-2].lower() if path.suffix.lower() == ".gz" and len(path.suffixes) > 1 \
-        else path.suffix.lower()
+    suffix = log_suffix(path)
     if suffix not in WRITE_SUFFIXES:
         raise LogFormatError(f"{path}: cannot write {suffix or 'files without a suffix'!r} "
                              f"(choose one of {', '.join(WRITE_SUFFIXES)})")
+    if not path.parent.is_dir():
+        raise LogFormatError(f"{path}: folder {path.parent} does not exist")
+    return path
+
+
+def log_writer(path: str | Path) -> can.Listener:
+    """python-can's writer for ``path``'s suffix (.log candump -L, .asc, .blf, ...)."""
+    path = check_writable(path)
     try:
         return can.Logger(str(path))
     except OSError as exc:

@@ -6,7 +6,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
 
-__all__ = ["Reason", "Anomaly", "Health"]
+__all__ = ["Reason", "REASON_TEXT", "Anomaly", "Health"]
 
 
 class Reason(str, Enum):
@@ -23,6 +23,22 @@ class Reason(str, Enum):
     FD_FRAME = "fd_frame"  # CAN FD frame on a classic-CAN DBC message
     OTHER_CHANNEL = "other_channel"  # on a channel the profile does not listen to
     INVALID_VALUE = "invalid_value"  # a field's signal holds its "invalid" marker value
+
+
+REASON_TEXT: dict[str, str] = {
+    "bad_crc": "checksum/CRC byte does not match",
+    "bad_counter": "rolling counter repeated or went backwards",
+    "bad_dlc": "payload length differs from the DBC's",
+    "unknown_id": "frame ID not in the DBC",
+    "decode_error": "the DBC could not decode the payload",
+    "stale": "older than the last accepted frame of its message",
+    "error_frame": "CAN error frame",
+    "remote_frame": "remote request, no data",
+    "fd_frame": "CAN FD frame for a classic-CAN message",
+    "other_channel": "on a channel that is not the vehicle bus",
+    "invalid_value": "signal holds its 'invalid' marker",
+    "malformed_line": "log line that could not be parsed",
+}
 
 
 @dataclass(frozen=True, slots=True)

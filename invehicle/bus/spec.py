@@ -3,75 +3,152 @@
 ``INTERFACE:CHANNEL[,key=value...]``, e.g. ``socketcan:vcan0`` (the default),
 ``udp_multicast:239.74.163.2``, ``virtual:sim``, ``pcan:PCAN_USBBUS1,bitrate=500000``. The
 interface part is any python-can interface name, so every backend python-can has works without
-code here. ``config`` (or an empty spec) defers to python-can's own configuration: the
-``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE`` environment variables and ``~/.canrc``.
+code here; options are passed to python-can as keyword arguments. ``config`` (or an empty spec)
+defers to python-can's own configuration: the ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``
+environment variables and ``~/.canrc``; ``config:SECTION`` picks a section of that file.
+
+One option is ours, not python-can's: ``rcvbuf=BYTES`` sizes the kernel receive buffer of a
+socket-based bus. python-can's ``udp_multicast`` drops datagrams as soon as the receiver falls
+behind the kernel's default buffer (about 200 KiB, a few dozen milliseconds at full bus load),
+so for that interface we ask for :data:`UDP_DEFAULT_RCVBUF` unless told otherwise
+(``rcvbuf=0`` keeps the kernel default).
 """
 
 from __future__ import annotations
 
 import errno
+import logging
+import socket
 from dataclasses import dataclass, field
 
 import can
 
 from ..errors import BusError, ConfigError
 
-__all__ = ["DEFAULT_BUS", "BusSpec", "parse_bus_spec", "open_bus", "VCAN_HOWTO"]
+__all__ = ["DEFAULT_BUS", "BusSpec", "parse_bus_spec", "open_bus", "VCAN_HOWTO",
+           "UDP_DEFAULT_RCVBUF", "set_receive_buffer", "receive_buffer_size"]
+
+log = logging.getLogger(__name__)
 
 DEFAULT_BUS = "socketcan:vcan0"
 VCAN_HOWTO = ("sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
               "sudo ip link set up {ch}")
+UDP_DEFAULT_RCVBUF = 8 * 1024 * 1024  # bytes: ~1 s of 7,407 frames/s at ~1 KiB kernel cost each
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux; Python does not export it
+_LOCAL_OPTIONS = ("rcvbuf",)
 
 
 @dataclass(frozen=True)
 class BusSpec:
+    """A parsed spec: python-can interface, channel and keyword options."""
+
     interface: str | None  # None: python-can's configuration decides
     channel: str | None
     options: dict[str, object] = field(default_factory=dict)
+    context: str | None = None  # section of python-can's config file (``config:SECTION``)
 
     def __str__(self) -> str:
         if self.interface is None:
-            return "config"
+            return "config" + (f":{self.context}" if self.context else "")
         opts = "".join(f",{k}={v}" for k, v in self.options.items())
         return f"{self.interface}:{self.channel or ''}{opts}"
+
+    def with_channel(self, channel: str) -> BusSpec:
+        """The same interface and options on another channel (``replay --map``)."""
+        return BusSpec(self.interface, channel, dict(self.options), self.context)
 
 
 def parse_bus_spec(spec: str | None) -> BusSpec:
     """Split a spec string; raises ConfigError naming what is wrong."""
-    if spec is None or spec.strip() in ("", "config"):
-        return BusSpec(None, None)
-    interface, sep, rest = spec.strip().partition(":")
+    text = "" if spec is None else spec.strip()
+    interface, sep, rest = text.partition(":")
+    if interface in ("", "config"):
+        return BusSpec(None, None, context=rest.strip() or None)
     if interface not in can.interfaces.VALID_INTERFACES:
         known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
         raise ConfigError(f"bus spec {spec!r}: unknown python-can interface {interface!r} "
-                          f"(known: {known})")
+                          f"(known: {known}, or 'config')")
     channel, *pairs = rest.split(",") if sep else [""]
     options: dict[str, object] = {}
     for pair in pairs:
         key, eq, value = pair.partition("=")
-        if not eq or not key:
+        if not eq or not key.strip():
             raise ConfigError(f"bus spec {spec!r}: option {pair!r} is not key=value")
         options[key.strip()] = _number_or_text(value.strip())
-    return BusSpec(interface, channel or None, options)
+    rcvbuf = options.get("rcvbuf")
+    if rcvbuf is not None and (not isinstance(rcvbuf, int) or isinstance(rcvbuf, bool)
+                               or rcvbuf < 0):
+        raise ConfigError(f"bus spec {spec!r}: rcvbuf must be a byte count >= 0, got {rcvbuf!r}")
+    return BusSpec(interface, channel.strip() or None, options)
 
 
 def open_bus(spec: str | BusSpec | None = DEFAULT_BUS, **kwargs: object) -> can.BusABC:
-    """Open the bus ``spec`` names; a failure is a BusError with one line saying what to do."""
+    """Open the bus ``spec`` names; a failure is a BusError with one line saying what to do.
+
+    ``kwargs`` are extra python-can options (they win over the spec's).
+    """
     parsed = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
     options = {**parsed.options, **kwargs}
+    rcvbuf = options.pop("rcvbuf", None)
+    if rcvbuf is None and parsed.interface == "udp_multicast":
+        rcvbuf = UDP_DEFAULT_RCVBUF
     try:
-        if parsed.interface is None:
-            return can.Bus(**options)  # python-can reads env / ~/.canrc itself
-        return can.Bus(interface=parsed.interface, channel=parsed.channel, **options)
+        if parsed.interface is None:  # python-can reads env / ~/.canrc itself
+            bus = can.Bus(context=parsed.context, **options)
+        else:
+            bus = can.Bus(interface=parsed.interface, channel=parsed.channel, **options)
     except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
         raise BusError(_explain(parsed, exc)) from exc
+    if rcvbuf:
+        try:
+            set_receive_buffer(bus, int(rcvbuf))
+        except BusError as exc:
+            bus.shutdown()
+            raise BusError(f"{parsed}: {exc}") from exc
+    return bus
+
+
+def set_receive_buffer(bus: can.BusABC, size: int) -> int:
+    """Ask the kernel for a ``size``-byte receive buffer on ``bus``'s socket; returns what it gave.
+
+    Works on any bus with a socket behind ``fileno()`` (udp_multicast, socketcan). As root,
+    SO_RCVBUFFORCE passes the ``net.core.rmem_max`` cap; otherwise the kernel clamps silently,
+    so a short buffer is logged with the sysctl that raises the cap.
+    """
+    try:
+        fd = bus.fileno()
+    except NotImplementedError:
+        fd = -1
+    if fd < 0:
+        raise BusError(f"rcvbuf: the {type(bus).__name__} interface has no socket to size")
+    # fromfd() duplicates the descriptor: options set on the copy apply to python-can's socket,
+    # and closing the copy leaves python-can's open.
+    with socket.fromfd(fd, socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, size)
+        except OSError:  # not root (EPERM): the plain option, capped by net.core.rmem_max
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        got = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // 2  # kernel doubles it
+    if got < size:
+        log.warning("receive buffer is %d bytes, asked for %d; raise the cap with: "
+                    "sudo sysctl -w net.core.rmem_max=%d", got, size, size)
+    return got
+
+
+def receive_buffer_size(bus: can.BusABC) -> int:
+    """The kernel receive buffer of ``bus``'s socket in bytes (as the kernel accounts it)."""
+    with socket.fromfd(bus.fileno(), socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
 def _explain(spec: BusSpec, exc: Exception) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
+    cause = exc.__cause__ or exc.__context__
+    if cause is not None and str(cause) and str(cause) not in text:
+        text = f"{text} ({' '.join(str(cause).split())})"
     if spec.interface == "socketcan":
         ch = spec.channel or "vcan0"
-        code = getattr(exc, "errno", None) or getattr(exc.__cause__, "errno", None)
+        code = getattr(exc, "errno", None) or getattr(cause, "errno", None)
         if code in (errno.ENODEV, errno.ENXIO) or "No such device" in text:
             return (f"{spec}: no CAN interface {ch!r}; create it with: "
                     f"{VCAN_HOWTO.format(ch=ch)}")
@@ -79,8 +156,16 @@ def _explain(spec: BusSpec, exc: Exception) -> str:
             return (f"{spec}: this kernel has no SocketCAN support ({text}); use a kernel with "
                     f"the vcan module ({VCAN_HOWTO.format(ch=ch)}) or another bus, e.g. "
                     f"--bus udp_multicast:239.74.163.2")
-    if spec.interface == "udp_multicast" and "msgpack" in text:
-        return f"{spec}: the udp_multicast interface needs msgpack: pip install msgpack"
+    if spec.interface == "udp_multicast":
+        if "msgpack" in text:
+            return f"{spec}: the udp_multicast interface needs msgpack: pip install msgpack"
+        if "multicast" in text:
+            return (f"{spec}: cannot join the multicast group ({text}); the host needs a "
+                    f"multicast route, e.g. a default route or: "
+                    f"sudo ip route add 224.0.0.0/4 dev lo")
+    if spec.interface is None:
+        return (f"{spec}: python-can's configuration names no usable bus ({text}); set "
+                f"CAN_INTERFACE and CAN_CHANNEL, write ~/.canrc, or pass --bus INTERFACE:CHANNEL")
     return f"{spec}: cannot open bus: {text}"
 
 

@@ -117,6 +117,10 @@ class FrameValidator:
         """Consecutive E2E failures (checksum or counter) of ``message`` since its last accept."""
         return self._e2e_fail_run.get(message, 0)
 
+    def e2e_failure_runs(self) -> dict[str, int]:
+        """Every message whose current run of consecutive E2E failures is not zero."""
+        return {name: run for name, run in self._e2e_fail_run.items() if run}
+
     def _check_counter(self, t: float, channel: str | None, frame_id: int, spec: MessageSpec,
                        signals: dict) -> Rejection | None:
         key = (channel, frame_id)

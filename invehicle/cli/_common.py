@@ -6,7 +6,7 @@ import argparse
 
 from ..bus.spec import DEFAULT_BUS
 
-__all__ = ["add_bus_option", "add_vehicle_option", "positive_float"]
+__all__ = ["add_bus_option", "add_vehicle_option", "positive_float", "summary_line"]
 
 
 def add_bus_option(parser: argparse.ArgumentParser, required: bool = False) -> None:
@@ -30,3 +30,12 @@ def positive_float(text: str) -> float:
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
     return value
+
+
+def summary_line(summary: dict) -> str:
+    """One line from StateStream.stats(): accepted, updates, rejected by reason, anomalies."""
+    rejected = ", ".join(f"{k} {v}" for k, v in summary["rejected"].items()) or "none"
+    updates = ", ".join(f"{k} {v}" for k, v in summary.get("updates", {}).items()) or "none"
+    anomalies = ", ".join(f"{k} {v}" for k, v in summary["anomalies"].items()) or "none"
+    return (f"accepted {summary['accepted']} frames; updates: {updates}; rejected: {rejected}; "
+            f"anomalies: {anomalies}")

@@ -7,7 +7,8 @@ import csv
 import json
 import sys
 
-from ._common import add_vehicle_option
+from ..errors import ConfigError
+from ._common import add_vehicle_option, summary_line
 
 NAME = "decode"
 
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.vehicle)
     channels = "profile" if not args.channel else None if "all" in args.channel else args.channel
     stream = StateStream(profile, channels)
-    out = open(args.output, "w", newline="") if args.output else sys.stdout
+    out = _open_output(args.output, "--output") if args.output else sys.stdout
     try:
         write = _writer(args.format, out)
         for _msg, _verdict, updates in decode_log(args.log, stream):
@@ -47,14 +48,23 @@ def run(args: argparse.Namespace) -> int:
             out.close()
     for problem in stream.problems[:20]:
         print(f"warning: {problem}", file=sys.stderr)
+    if len(stream.problems) > 20:
+        print(f"warning: ... {stream.log_problems - 20} more bad lines", file=sys.stderr)
     summary = stream.stats()
     if args.stats:
-        with open(args.stats, "w") as fh:
+        with _open_output(args.stats, "--stats") as fh:
             json.dump(summary, fh, indent=2)
             fh.write("\n")
     else:
-        print(_summary_line(summary), file=sys.stderr)
+        print(summary_line(summary), file=sys.stderr)
     return 0
+
+
+def _open_output(path: str, option: str):
+    try:
+        return open(path, "w", newline="", encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{option} {path}: cannot write: {exc.strerror or exc}") from exc
 
 
 def _writer(fmt: str, out):
@@ -66,11 +76,3 @@ def _writer(fmt: str, out):
     writer = csv.writer(out)
     writer.writerow(["t", "field", "value", "message", "channel"])
     return lambda u: writer.writerow([repr(u.t), u.field, repr(u.value), u.message, u.channel])
-
-
-def _summary_line(summary: dict) -> str:
-    rejected = ", ".join(f"{k} {v}" for k, v in summary["rejected"].items()) or "none"
-    updates = ", ".join(f"{k} {v}" for k, v in summary["updates"].items())
-    anomalies = ", ".join(f"{k} {v}" for k, v in summary["anomalies"].items()) or "none"
-    return (f"accepted {summary['accepted']} frames; updates: {updates}; rejected: {rejected}; "
-            f"anomalies: {anomalies}")

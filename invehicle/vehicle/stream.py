@@ -37,13 +37,18 @@ class StateStream:
         self.problems: list = []  # the LogProblems of the last decoded log (first 1,000)
 
     def feed(self, msg: can.Message) -> tuple[Verdict, list[FieldUpdate]]:
+        """One frame in: its verdict, and the field updates it gives if accepted."""
         verdict = self.validator.check(msg)
         if not isinstance(verdict, DecodedFrame):
             return verdict, []
-        updates = self.extractor.extract(verdict)
+        return verdict, self.extract(verdict)
+
+    def extract(self, frame: DecodedFrame) -> list[FieldUpdate]:
+        """The field updates of an accepted frame, counted per field."""
+        updates = self.extractor.extract(frame)
         for update in updates:
             self.updates[update.field] += 1
-        return verdict, updates
+        return updates
 
     def stats(self) -> dict:
         out = self.validator.health.as_dict()

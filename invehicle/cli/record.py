@@ -1,0 +1,82 @@
+"""``invehicle record --bus SPEC -o FILE``: write every frame of a bus to a log file."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+
+from ._common import add_bus_option, positive_float
+
+NAME = "record"
+
+
+def add_subparser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        NAME, help="record a bus to a log file (.log candump -L, .asc, .blf, ...)",
+        description="Write every frame received on --bus to FILE through python-can's writer "
+                    "for its suffix (.log candump -L, .asc, .blf, .trc, .csv; .gz compresses). "
+                    "Stops on Ctrl-C or SIGTERM (the file is flushed and valid), or after "
+                    "--duration / --count.")
+    add_bus_option(parser)
+    parser.add_argument("-o", "--output", required=True, metavar="FILE")
+    parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after S s")
+    parser.add_argument("--count", type=int, metavar="N", help="stop after N frames")
+    parser.set_defaults(func=run)
+
+
+class _Counter:
+    """A Listener counting frames and firing ``done`` at ``limit`` (python-can has none)."""
+
+    def __init__(self, limit: int | None) -> None:
+        self.count = 0
+        self.limit = limit
+        self.done = threading.Event()
+
+    def on_message_received(self, msg) -> None:
+        self.count += 1
+        if self.limit is not None and self.count >= self.limit:
+            self.done.set()
+
+    def on_error(self, exc: Exception) -> bool:
+        print(f"invehicle {NAME}: warning: bus error: {exc}", file=sys.stderr)
+        return True
+
+    def stop(self) -> None:
+        pass
+
+
+def run(args: argparse.Namespace) -> int:
+    import can
+
+    from ..bus.logio import check_writable, log_writer
+    from ..bus.spec import open_bus
+    from ..errors import ConfigError
+
+    if args.count is not None and args.count <= 0:
+        raise ConfigError(f"--count must be positive, got {args.count}")
+    check_writable(args.output)  # a bad suffix or folder fails before the bus opens
+    bus = open_bus(args.bus)
+    try:
+        writer = log_writer(args.output)
+    except Exception:
+        bus.shutdown()
+        raise
+    counter = _Counter(args.count)
+    previous = signal.signal(signal.SIGTERM, lambda *_: counter.done.set())
+    started = time.monotonic()
+    notifier = can.Notifier(bus, [writer, counter], timeout=0.1)
+    try:
+        counter.done.wait(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        notifier.stop()  # no frame arrives after this, so the writer's file is complete
+        writer.stop()
+        bus.shutdown()
+        signal.signal(signal.SIGTERM, previous)
+    print(f"recorded {counter.count} frames in {time.monotonic() - started:.1f} s "
+          f"to {args.output}", file=sys.stderr)
+    return 0

@@ -1,0 +1,105 @@
+"""``invehicle replay LOG --bus SPEC``: play a CAN log onto a bus on its original timing."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+from ._common import add_bus_option, positive_float
+
+NAME = "replay"
+
+
+def add_subparser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        NAME, help="play a CAN log onto a bus on its original timing",
+        description="Send every frame of LOG at its logged time (absolute deadlines: no drift "
+                    "over minutes); progress on stderr. --map BUSCHANNEL=LOGCHANNEL "
+                    "(canplayer's rule, repeatable) sends frames logged on LOGCHANNEL to "
+                    "channel BUSCHANNEL of the --bus interface and drops unmapped channels.")
+    parser.add_argument("log", help="candump .log (or .log.gz), .asc, .blf, ... (python-can)")
+    add_bus_option(parser)
+    parser.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+                        help="playback speed factor (default 1.0; 2 = twice as fast)")
+    parser.add_argument("--loop", action="store_true", help="start over at the end, forever")
+    parser.add_argument("--map", action="append", default=[], metavar="BUSCHANNEL=LOGCHANNEL",
+                        help="e.g. vcan0=can0 (repeatable)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    path = Path(args.log)
+    if path.is_dir():
+        return replay_drive(path, args)
+    return replay_log(path, args)
+
+
+def replay_drive(path: Path, args: argparse.Namespace) -> int:
+    """A drive folder (drive.toml, can.log, frames/): CAN and camera on one timeline.
+
+    Playing the camera stream beside the CAN log belongs to the runtime; until that lands a
+    folder is refused with a pointer to its can.log.
+    """
+    hint = f"; to play only its CAN traffic give {path / 'can.log'}" \
+        if (path / "drive.toml").is_file() else ""
+    raise ConfigError(f"{path}: is a directory; replaying a drive folder (CAN log and camera "
+                      f"frames together) is not available yet{hint}")
+
+
+def replay_log(path: Path, args: argparse.Namespace) -> int:
+    """Play one log file; returns the exit status."""
+    from ..bus.logio import LogReader
+    from ..bus.replay import LogPlayer, parse_channel_maps
+    from ..bus.spec import open_bus, parse_bus_spec
+
+    maps = parse_channel_maps(args.map)
+    spec = parse_bus_spec(args.bus)
+    pending = [LogReader(path)]  # opened up front: a bad file fails before any bus opens
+    readers: list[LogReader] = []
+
+    def source() -> LogReader:  # one reader per pass (--loop streams the file again)
+        readers.append(pending.pop() if pending else LogReader(path))
+        return readers[-1]
+
+    buses = {}
+    try:
+        for bus_channel in dict.fromkeys(maps.values()):
+            buses[bus_channel] = open_bus(spec.with_channel(bus_channel))
+        routes = {log_ch: buses[bus_ch] for log_ch, bus_ch in maps.items()}
+        bus = None if routes else open_bus(spec)
+        if bus is not None:
+            buses[None] = bus
+        player = LogPlayer(source, bus=bus, routes=routes,
+                           speed=args.speed, loop=args.loop)
+        stats = _play(player, args.quiet)
+    finally:
+        for bus in buses.values():
+            bus.shutdown()
+    problems = sum(r.problem_count for r in readers)
+    for problem in (p for r in readers for p in r.problems[:20]):
+        print(f"warning: {problem}", file=sys.stderr)
+    print(f"replayed {stats.sent} frames in {stats.wall_s:.2f} s ({stats.passes} pass(es), "
+          f"speed {args.speed:g}); skipped {stats.skipped} unmapped, {stats.send_errors} send "
+          f"errors, {problems} bad log lines; end error {stats.end_error_s * 1e3:+.2f} ms, "
+          f"max lateness {stats.max_late_s * 1e3:.2f} ms", file=sys.stderr)
+    return 1 if stats.send_errors and not stats.sent else 0
+
+
+def _play(player, quiet: bool):
+    from tqdm import tqdm
+
+    with tqdm(unit=" frames", file=sys.stderr, mininterval=0.5, disable=quiet,
+              dynamic_ncols=True) as bar:
+        def progress(stats) -> None:
+            bar.update(stats.sent - bar.n)
+            bar.set_postfix_str(f"max lateness {stats.max_late_s * 1e3:.1f} ms", refresh=False)
+        try:
+            stats = player.run(on_sent=progress)
+        except KeyboardInterrupt:
+            player.stop()
+            stats = player.stats
+        bar.update(stats.sent - bar.n)
+    return stats
