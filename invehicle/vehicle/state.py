@@ -142,7 +142,7 @@ class UpdateVerdict(str, Enum):
     REACQUIRED = "reacquired"  # accepted after reacquire_after consecutive gated samples
     OUT_OF_ORDER = "out_of_order"  # older than the filter's time: dropped, counted
     INVALID = "invalid"  # NaN or inf value: dropped, counted
-    UNKNOWN_FIELD = "unknown_field"  # not angle, speed or torque: dropped, counted
+    IGNORED = "ignored"  # not angle, speed or torque (a flag, say): not used, counted
 
 
 @dataclass
@@ -216,7 +216,7 @@ class StateEstimator:
 
     def _update(self, upd: FieldUpdate) -> UpdateVerdict:
         if upd.field not in MEASURED:
-            return UpdateVerdict.UNKNOWN_FIELD
+            return UpdateVerdict.IGNORED
         if not (math.isfinite(upd.value) and math.isfinite(upd.t)):
             return UpdateVerdict.INVALID
         if self._t is not None and upd.t < self._t:

@@ -172,10 +172,10 @@ def test_out_of_order_invalid_and_unknown_are_counted_and_dropped() -> None:
     assert est.update(upd(0.99, "speed", 10.0)) is UpdateVerdict.OUT_OF_ORDER
     assert est.update(upd(1.01, "angle", math.nan)) is UpdateVerdict.INVALID
     assert est.update(upd(1.01, "speed", math.inf)) is UpdateVerdict.INVALID
-    assert est.update(upd(1.01, "yaw", 0.0)) is UpdateVerdict.UNKNOWN_FIELD
+    assert est.update(upd(1.01, "yaw", 0.0)) is UpdateVerdict.IGNORED
     assert est.time == 1.0
     assert est.stats() == {"accepted": {"angle": 1}, "out_of_order": {"speed": 1},
-                           "invalid": {"angle": 1, "speed": 1}, "unknown_field": {"yaw": 1}}
+                           "invalid": {"angle": 1, "speed": 1}, "ignored": {"yaw": 1}}
     s = est.state_at(1.0)
     assert s.age == {"angle": 0.0, "speed": math.inf, "torque": math.inf}
     assert s.angle == pytest.approx(0.1, abs=1e-4)  # R is tiny against the prior
