@@ -31,6 +31,7 @@ import threading
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
@@ -44,7 +45,7 @@ from .fields import FieldUpdate
 from .profile import VehicleProfile
 
 __all__ = ["COMPONENTS", "MEASURED", "EstimatorParams", "VehicleState", "UpdateVerdict",
-           "StateEstimator"]
+           "StateEstimator", "Posteriors", "state_from"]
 
 log = logging.getLogger(__name__)
 
@@ -71,14 +72,15 @@ class EstimatorParams:
     torque_psd: float = 200.0  # unit^2/s, random walk: a driver can apply torque in ~50 ms
     gate_probability: float = 1e-6  # chance that a genuine sample is gated (chi-square, 1 dof)
     reacquire_after: int = 5  # consecutive gated samples of one field -> accept it (a real step)
-    history_s: float = 2.0  # posteriors kept for causal queries in the past
+    history_s: float = 2.0  # s of posteriors kept for causal queries (inf: all, offline)
     prior_std: tuple[float, ...] = (math.radians(30.0), math.radians(100.0), 10.0, 3.0, 2.0)
 
     def __post_init__(self) -> None:
         for name in ("angle_std", "speed_std", "torque_std", "angle_psd", "speed_psd",
                      "torque_psd", "history_s"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            finite = math.isfinite(value) or (name == "history_s" and value == math.inf)
+            if not (isinstance(value, (int, float)) and finite and value > 0):
                 raise ConfigError(f"estimator: {name} must be a positive number, got {value!r}")
         if not 0.0 < self.gate_probability < 1.0:
             raise ConfigError("estimator: gate_probability must be in (0, 1)")
@@ -285,11 +287,17 @@ class StateEstimator:
                 f, q = self.transition(t - h.times[i])
                 x, p = kf_predict(x, p, f, q)
             seen = h.seen[i]
-        return _state(t, x, p, seen)
+        return state_from(t, x, p, seen)
 
     def latest(self) -> VehicleState | None:
         """The current posterior (at :attr:`time`)."""
         return None if self._t is None else self.state_at(self._t)
+
+    def posteriors(self) -> Posteriors:
+        """A copy of the kept posteriors (one per sample time), e.g. for offline smoothing."""
+        with self._lock:
+            h = self._history
+            return Posteriors(list(h.times), np.array(h.xs), np.array(h.ps), list(h.seen))
 
     def stats(self) -> dict:
         """Counts per verdict and field, for the run summary."""
@@ -298,7 +306,18 @@ class StateEstimator:
                     if counter}
 
 
-def _state(t: float, x: np.ndarray, p: np.ndarray, seen: tuple[float, ...]) -> VehicleState:
+class Posteriors(NamedTuple):
+    """Filtered estimates by time: ``xs`` (n, 5, 1), ``ps`` (n, 5, 5), ``seen``: the last
+    accepted sample time of each measured field at that point."""
+
+    times: list[float]
+    xs: np.ndarray
+    ps: np.ndarray
+    seen: list[tuple[float, ...]]
+
+
+def state_from(t: float, x: np.ndarray, p: np.ndarray, seen: tuple[float, ...]) -> VehicleState:
+    """A VehicleState at ``t`` from a mean, a covariance and the fields' last sample times."""
     values = [float(v) for v in np.ravel(x)]
     std = {c: math.sqrt(max(float(p[i, i]), 0.0)) for i, c in enumerate(COMPONENTS)}
     age = {f: t - s for f, s in zip(MEASURED, seen, strict=True)}
