@@ -98,6 +98,7 @@ def profile_path(name_or_path: str | Path) -> Path:
 
 
 def load_profile(name_or_path: str | Path) -> VehicleProfile:
+    """Load and check a profile; any mistake is a one-line ConfigError naming file and key."""
     path = profile_path(name_or_path)
     if not path.is_file():
         known = sorted(p.stem for p in (calib_dir() / "vehicles").glob("*.toml"))
@@ -105,8 +106,21 @@ def load_profile(name_or_path: str | Path) -> VehicleProfile:
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+        raise ConfigError(f"{path}: invalid TOML: {' '.join(str(exc).split())}") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     return _Builder(path, raw).build()
+
+
+_TOP_KEYS = ("name", "description", "dbc", "dbc_strict", "channels", "e2e_defaults",
+             "messages", "fields", "flags", "command", "override")
+_E2E_KEYS = ("checksum", "checksum_signal", "counter_signal", "counter_policy")
+_MESSAGE_KEYS = (*_E2E_KEYS, "period_ms", "timeout_ms")
+_FIELD_KEYS = ("message", "signals", "combine", "unit", "invalid")
+_FLAG_KEYS = ("message", "signal")
+_COMMAND_KEYS = ("message", "kind", "value_signal", "unit", "enable_signal", "fixed")
+_OVERRIDE_KEYS = ("driver_torque_nm",)
+_NUMBER = (int, float)
 
 
 class _Builder:
@@ -119,38 +133,48 @@ class _Builder:
         return ConfigError(f"{self.path}: {key}: {problem}")
 
     def get(self, table: dict, key: str, kind: type | tuple, where: str, default: Any = ...) -> Any:
+        """``table[key]`` checked against ``kind``; ``where`` is the dotted path of ``table``."""
         if key not in table:
             if default is ...:
                 raise self.fail(f"{where}{key}", "missing")
             return default
         value = table[key]
-        if isinstance(value, bool) and kind in (int, float, (int, float)):
+        if isinstance(value, bool) and kind in (int, float, _NUMBER):
             raise self.fail(f"{where}{key}", f"expected a number, got {value!r}")
         if not isinstance(value, kind):
             name = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-            raise self.fail(f"{where}{key}", f"expected {name}, got {value!r}")
+            raise self.fail(f"{where}{key}", f"expected {_KIND_TEXT.get(name, name)}, "
+                                             f"got {value!r}")
         return value
+
+    def table(self, parent: dict, key: str, where: str, known: tuple[str, ...],
+              required: bool = False) -> dict | None:
+        """A sub-table whose keys must all be in ``known`` (a typo is not silently ignored)."""
+        value = self.get(parent, key, dict, where, ... if required else None)
+        if value is not None:
+            self.known_keys(value, f"{where}{key}.", known)
+        return value
+
+    def known_keys(self, table: dict, where: str, known: tuple[str, ...]) -> None:
+        for key in table:
+            if key not in known:
+                raise self.fail(f"{where}{key}", f"unknown key (known: {', '.join(known)})")
 
     def build(self) -> VehicleProfile:
         raw = self.raw
-        known = {"name", "description", "dbc", "dbc_strict", "channels", "e2e_defaults",
-                 "messages", "fields", "flags", "command", "override"}
-        for key in raw:
-            if key not in known:
-                raise self.fail(key, f"unknown key (known: {', '.join(sorted(known))})")
+        self.known_keys(raw, "", _TOP_KEYS)
         name = self.get(raw, "name", str, "")
+        if not name.strip():
+            raise self.fail("name", "must not be empty")
         dbc_path = self._dbc_path(self.get(raw, "dbc", str, ""))
         try:
             db = load_dbc(dbc_path, strict=self.get(raw, "dbc_strict", bool, "", True))
         except DbcError as exc:
             raise ConfigError(f"{self.path}: dbc: {exc}") from exc
-        channels = self.get(raw, "channels", list, "", None)
-        if channels is not None and not all(isinstance(c, str) for c in channels):
-            raise self.fail("channels", "expected a list of channel names")
         e2e = self._e2e(db)
         profile = VehicleProfile(
             name=name, description=self.get(raw, "description", str, "", ""), path=self.path,
-            dbc_path=dbc_path, db=db, channels=tuple(channels) if channels else None, e2e=e2e,
+            dbc_path=dbc_path, db=db, channels=self._channels(), e2e=e2e,
             fields=self._fields(db), flags=self._flags(db), command=self._command(db),
             override_torque=self._override(), raw=raw,
         )
@@ -159,6 +183,15 @@ class _Builder:
         except ConfigError as exc:
             raise ConfigError(f"{self.path}: {exc}") from exc
         return profile
+
+    def _channels(self) -> tuple[str, ...] | None:
+        channels = self.get(self.raw, "channels", list, "", None)
+        if channels is None:
+            return None
+        if not channels or not all(isinstance(c, str) and c.strip() for c in channels):
+            raise self.fail("channels", "expected a non-empty list of channel names (omit the "
+                                        "key to accept every channel)")
+        return tuple(channels)
 
     def _dbc_path(self, value: str) -> Path:
         path = Path(value)
@@ -180,48 +213,53 @@ class _Builder:
         raise self.fail(key, f"{name!r} is not a signal of {message.name}")
 
     def _e2e(self, db: Database) -> dict[str, E2EConfig]:
-        defaults = self.get(self.raw, "e2e_defaults", dict, "", {})
+        defaults = self.table(self.raw, "e2e_defaults", "", _E2E_KEYS) or {}
+        self._e2e_values(defaults, "e2e_defaults.")
         messages = self.get(self.raw, "messages", dict, "", {})
-        out: dict[str, E2EConfig] = {}
-        for name, table in messages.items():
+        for name in messages:
             self._message(db, name, f"messages.{name}")
-            if not isinstance(table, dict):
-                raise self.fail(f"messages.{name}", "expected a table")
-        for message in db.messages:
-            table = messages.get(message.name, {})
-            out[message.name] = self._e2e_one(message, defaults, table)
-        return out
+            self.table(messages, name, "messages.", _MESSAGE_KEYS, required=True)
+            self._e2e_values(messages[name], f"messages.{name}.")
+        return {m.name: self._e2e_one(m, defaults, messages.get(m.name)) for m in db.messages}
 
-    def _e2e_one(self, message, defaults: dict, table: dict) -> E2EConfig:
-        where = f"messages.{message.name}."
-        merged = {**defaults, **{k: v for k, v in table.items() if k not in ("period_ms", "timeout_ms")}}
-        signal_names = {s.name for s in message.signals}
-        checksum = merged.get("checksum")
+    def _e2e_values(self, table: dict, where: str) -> None:
+        """Types and names of the E2E keys of one table (defaults or a message's own)."""
+        for key in _E2E_KEYS:
+            self.get(table, key, str, where, None)
+        checksum = table.get("checksum")
         if checksum is not None and checksum not in SCHEMES:
-            raise self.fail(where + "checksum", f"unknown scheme {checksum!r} (known: {sorted(SCHEMES)})")
+            raise self.fail(where + "checksum", f"unknown scheme {checksum!r} "
+                                                f"(known: {', '.join(sorted(SCHEMES))})")
+        policy = table.get("counter_policy")
+        if policy is not None and policy not in POLICIES:
+            raise self.fail(where + "counter_policy", f"must be one of {', '.join(POLICIES)}")
+        for key in ("period_ms", "timeout_ms"):
+            value = self.get(table, key, _NUMBER, where, None)
+            if value is not None and not value > 0:
+                raise self.fail(where + key, f"must be positive, got {value!r}")
+
+    def _e2e_one(self, message, defaults: dict, table: dict | None) -> E2EConfig:
+        """Defaults apply where the message carries the named signals; its own table must."""
+        table = table or {}
+        where = f"messages.{message.name}."
+        merged = {**defaults, **{k: v for k, v in table.items() if k in _E2E_KEYS}}
+        signal_names = {s.name for s in message.signals}
         checksum_signal = merged.get("checksum_signal")
         counter_signal = merged.get("counter_signal")
-        policy = merged.get("counter_policy", "changed")
-        if policy not in POLICIES:
-            raise self.fail(where + "counter_policy", f"must be one of {POLICIES}")
-        explicit = message.name in (self.raw.get("messages") or {})
-        # Defaults apply where the message carries the named signals; explicit tables must.
+        for key in ("checksum_signal", "counter_signal"):
+            if key in table and table[key] not in signal_names:
+                raise self.fail(where + key, f"{table[key]!r} is not a signal of {message.name}")
+        if "checksum" in table and checksum_signal is None:
+            raise self.fail(where + "checksum_signal", "missing (the checksum needs its byte)")
         if checksum_signal not in signal_names:
-            if explicit and "checksum_signal" in table:
-                raise self.fail(where + "checksum_signal", f"{checksum_signal!r} is not a signal of it")
-            checksum = checksum_signal = None
+            checksum_signal = None
         if counter_signal not in signal_names:
-            if explicit and "counter_signal" in table:
-                raise self.fail(where + "counter_signal", f"{counter_signal!r} is not a signal of it")
             counter_signal = None
-        period = self.get(table, "period_ms", (int, float), where, None)
-        timeout = self.get(table, "timeout_ms", (int, float), where, None)
-        for key, value in (("period_ms", period), ("timeout_ms", timeout)):
-            if value is not None and value <= 0:
-                raise self.fail(where + key, "must be positive")
+        checksum = merged.get("checksum") if checksum_signal else None
+        period, timeout = table.get("period_ms"), table.get("timeout_ms")
         return E2EConfig(
-            checksum=checksum if checksum_signal else None, checksum_signal=checksum_signal,
-            counter_signal=counter_signal, counter_policy=policy,
+            checksum=checksum, checksum_signal=checksum_signal if checksum else None,
+            counter_signal=counter_signal, counter_policy=merged.get("counter_policy", "changed"),
             period_s=None if period is None else period / 1000.0,
             timeout_s=None if timeout is None else timeout / 1000.0,
         )
@@ -229,32 +267,33 @@ class _Builder:
     def _fields(self, db: Database) -> dict[str, FieldRule]:
         tables = self.get(self.raw, "fields", dict, "")
         out = {}
-        for name, table in tables.items():
-            where = f"fields.{name}."
+        for name in tables:
             if name not in FIELDS:
                 raise self.fail(f"fields.{name}", f"unknown field (known: {', '.join(FIELDS)})")
-            if not isinstance(table, dict):
-                raise self.fail(f"fields.{name}", "expected a table")
-            message = self._message(db, self.get(table, "message", str, where), where + "message")
-            signals = self.get(table, "signals", list, where)
-            if not signals:
-                raise self.fail(where + "signals", "must name at least one signal")
-            for sig in signals:
-                if not isinstance(sig, str):
-                    raise self.fail(where + "signals", f"expected signal names, got {sig!r}")
-                self._signal(message, sig, where + "signals")
-            combine = self.get(table, "combine", str, where, "sum")
-            if combine not in _COMBINE:
-                raise self.fail(where + "combine", f"must be one of {_COMBINE}")
-            unit = self._unit(message, signals, self.get(table, "unit", str, where, None), where)
-            invalid = self.get(table, "invalid", (int, float), where, None)
-            out[name] = FieldRule(name, message.name, tuple(signals), combine, unit,
-                                  si_unit(unit), to_si_factor(unit),
-                                  None if invalid is None else float(invalid))
+            out[name] = self._field(db, name, self.table(tables, name, "fields.", _FIELD_KEYS,
+                                                          required=True))
         missing = [f for f in FIELDS if f not in out]
         if missing:
             raise self.fail("fields", f"missing {', '.join(missing)}")
         return out
+
+    def _field(self, db: Database, name: str, table: dict) -> FieldRule:
+        where = f"fields.{name}."
+        message = self._message(db, self.get(table, "message", str, where), where + "message")
+        signals = self.get(table, "signals", list, where)
+        if not signals:
+            raise self.fail(where + "signals", "must name at least one signal")
+        for sig in signals:
+            if not isinstance(sig, str):
+                raise self.fail(where + "signals", f"expected signal names, got {sig!r}")
+            self._signal(message, sig, where + "signals")
+        combine = self.get(table, "combine", str, where, "sum")
+        if combine not in _COMBINE:
+            raise self.fail(where + "combine", f"must be one of {', '.join(_COMBINE)}")
+        unit = self._unit(message, signals, self.get(table, "unit", str, where, None), where)
+        invalid = self.get(table, "invalid", _NUMBER, where, None)
+        return FieldRule(name, message.name, tuple(signals), combine, unit, si_unit(unit),
+                         to_si_factor(unit), None if invalid is None else float(invalid))
 
     def _unit(self, message, signals: list[str], unit: str | None, where: str) -> str:
         dbc_units = {self._signal(message, s, where + "signals").unit or None for s in signals}
@@ -271,25 +310,28 @@ class _Builder:
 
     def _flags(self, db: Database) -> dict[str, FlagRule]:
         out = {}
-        for name, table in self.get(self.raw, "flags", dict, "", {}).items():
+        tables = self.get(self.raw, "flags", dict, "", {})
+        for name in tables:
             where = f"flags.{name}."
-            if not isinstance(table, dict):
-                raise self.fail(f"flags.{name}", "expected a table")
+            table = self.table(tables, name, "flags.", _FLAG_KEYS, required=True)
             message = self._message(db, self.get(table, "message", str, where), where + "message")
             signal = self.get(table, "signal", str, where)
             self._signal(message, signal, where + "signal")
             out[name] = FlagRule(name, message.name, signal)
+        clash = sorted(set(out) & set(FIELDS))
+        if clash:
+            raise self.fail(f"flags.{clash[0]}", "a flag cannot share a field's name")
         return out
 
     def _command(self, db: Database) -> CommandSpec | None:
-        table = self.get(self.raw, "command", dict, "", None)
+        table = self.table(self.raw, "command", "", _COMMAND_KEYS)
         if table is None:
             return None
         where = "command."
         message = self._message(db, self.get(table, "message", str, where), where + "message")
         kind = self.get(table, "kind", str, where)
         if kind not in _COMMAND_KINDS:
-            raise self.fail(where + "kind", f"must be one of {_COMMAND_KINDS}")
+            raise self.fail(where + "kind", f"must be one of {', '.join(_COMMAND_KINDS)}")
         value_signal = self.get(table, "value_signal", str, where)
         self._signal(message, value_signal, where + "value_signal")
         unit = self._unit(message, [value_signal], self.get(table, "unit", str, where, None), where)
@@ -297,13 +339,19 @@ class _Builder:
         self._signal(message, enable, where + "enable_signal")
         fixed = self.get(table, "fixed", dict, where, {})
         for sig, value in fixed.items():
-            self._signal(message, sig, where + "fixed")
-            if not isinstance(value, (int, float)) or isinstance(value, bool):
+            self._signal(message, sig, where + f"fixed.{sig}")
+            if not isinstance(value, _NUMBER) or isinstance(value, bool):
                 raise self.fail(where + f"fixed.{sig}", f"expected a number, got {value!r}")
         return CommandSpec(message.name, kind, value_signal, unit, to_si_factor(unit), enable,
                            dict(fixed))
 
     def _override(self) -> float | None:
-        table = self.get(self.raw, "override", dict, "", {})
-        value = self.get(table, "driver_torque_nm", (int, float), "override.", None)
+        table = self.table(self.raw, "override", "", _OVERRIDE_KEYS) or {}
+        value = self.get(table, "driver_torque_nm", _NUMBER, "override.", None)
+        if value is not None and not value > 0:
+            raise self.fail("override.driver_torque_nm", f"must be positive, got {value!r}")
         return None if value is None else float(value)
+
+
+_KIND_TEXT = {"dict": "a table", "list": "a list", "str": "a string", "bool": "true or false",
+              "int or float": "a number"}
