@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gzip
 import io
+import logging
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -141,20 +142,62 @@ class LogReader:
     def _generic(self) -> Iterator[can.Message]:
         count = 0
         try:
-            reader = can.LogReader(self.path)
+            # ASC files count time from their header's date; ask for absolute timestamps so
+            # every format gives the same time base as candump logs.
+            reader = can.LogReader(self.path, relative_timestamp=False)
         except Exception as exc:  # python-can raises assorted types for unreadable files
             raise LogFormatError(f"{self.path}: cannot read: {exc}") from exc
+        # Some python-can readers (TRC, ASC) skip a line they cannot parse with only a log
+        # warning; catch those warnings from the reader's own module and count them.
+        skipped = _Skipped(self)
+        reader_log = logging.getLogger(type(reader).__module__)
+        reader_log.addHandler(skipped)
         try:
             for msg in reader:
                 count += 1
                 if _plausible(msg):
-                    yield msg
+                    yield _named_channel(msg)
                 else:
                     self._problem(None, f"implausible message #{count}: {msg}")
         except Exception as exc:  # a corrupt binary/text log: keep what was read, report the rest
             self._problem(None, f"unreadable after message #{count} ({type(exc).__name__}: {exc})")
         finally:
+            reader_log.removeHandler(skipped)
             reader.stop()
+        self._check_size(reader, count)
+
+    def _check_size(self, reader, count: int) -> None:
+        """BLF headers state the file size; python-can ignores a mismatch (truncated file)."""
+        declared = getattr(reader, "file_size", None)
+        if declared is None or self.path.suffix.lower() == ".gz":
+            return
+        actual = self.path.stat().st_size
+        if declared != actual:
+            self._problem(None, f"truncated or corrupt: header says {declared} bytes, file has "
+                                f"{actual} ({count} messages read)")
+
+
+class _Skipped(logging.Handler):
+    """Turns a python-can reader's "skipped this line" warnings into LogProblems."""
+
+    def __init__(self, owner: LogReader) -> None:
+        super().__init__(logging.WARNING)
+        self.owner = owner
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.owner._problem(None, f"skipped by python-can: {record.getMessage()[:120]}")
+
+
+def _named_channel(msg: can.Message) -> can.Message:
+    """ASC and BLF number channels (python-can makes them 0-based ints); name them ``can<n>``.
+
+    python-can writes a channel named ``can0`` as number 1 and reads it back as 0, so this
+    restores the name a candump log or a live bus would have given, and profiles that name
+    their vehicle-bus channel work on every format.
+    """
+    if isinstance(msg.channel, int):
+        msg.channel = f"can{msg.channel}"
+    return msg
 
 
 def _error_frame(msg: can.Message, match: re.Match) -> can.Message:
