@@ -1,0 +1,155 @@
+"""The commander: the profile's steering command on the bus at a fixed rate, on its own thread.
+
+Each tick asks the safety layer for the command *now* (with the inputs as of now), so a model
+thread that hangs cannot keep an old command alive: its prediction ages, the safety layer
+disengages at the next tick, and enable=0 goes out within one period. Frames are built by
+:class:`~invehicle.bus.codec.FrameEncoder` (CRC and rolling counter filled in). Ticks run on
+absolute deadlines (``start + k * period`` on the monotonic clock), so sleep overshoot never
+accumulates into drift; whole periods missed (the process was stalled) are skipped and counted
+rather than sent in a burst. A send that fails is reported as a bus error to the safety inputs.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from ..bus.codec import FrameEncoder
+from ..errors import ConfigError
+from ..vehicle.profile import VehicleProfile
+from .safety import Safety, SafetyInputs, SteerCommand
+
+__all__ = ["SentCommand", "Commander"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SentCommand:
+    """One tick: the command, the frame, when it was sent (CAN clock, s), and whether it was.
+
+    ``lateness_s``: how far after its deadline the tick ran (the commander's jitter).
+    """
+
+    t: float
+    command: SteerCommand
+    frame: can.Message
+    sent: bool
+    lateness_s: float
+
+
+class Commander:
+    """Sends ``profile``'s command message every ``safety.config.command_period_s``.
+
+    ``inputs(now)`` returns the safety inputs at ``now`` (e.g. ``InputBoard.snapshot``);
+    ``on_bus_error(t, detail)`` is told about failed sends (e.g. ``InputBoard.note_bus_error``);
+    ``on_sent(record)`` sees every tick (the run-folder writer). ``clock`` is the CAN clock.
+    """
+
+    def __init__(self, bus: can.BusABC, profile: VehicleProfile, safety: Safety,
+                 inputs: Callable[[float], SafetyInputs], *,
+                 on_bus_error: Callable[[float, str], None] | None = None,
+                 on_sent: Callable[[SentCommand], None] | None = None,
+                 clock: Callable[[], float] = time.time, keep: int = 3000) -> None:
+        spec = profile.command
+        if spec is None or spec.kind != "angle":
+            kind = "none" if spec is None else spec.kind
+            raise ConfigError(f"vehicle profile {profile.name}: the commander needs an angle "
+                              f"command (this profile's command is {kind})")
+        self.bus, self.safety, self.inputs = bus, safety, inputs
+        self.spec = spec
+        self.encoder = FrameEncoder(profile.codec())
+        self.period = safety.config.command_period_s
+        self.on_bus_error, self.on_sent, self.clock = on_bus_error, on_sent, clock
+        self.records: deque[SentCommand] = deque(maxlen=keep)
+        self.counts = {"ticks": 0, "sent": 0, "send_errors": 0, "missed_periods": 0,
+                       "tick_errors": 0}
+        self._lateness: deque[float] = deque(maxlen=10_000)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def signals(self, command: SteerCommand) -> dict[str, float]:
+        """The DBC signal values for ``command`` (angle in the command signal's unit)."""
+        value = math.radians(command.angle_deg) / self.spec.factor
+        return {**self.spec.fixed, self.spec.value_signal: value,
+                self.spec.enable_signal: 1 if command.enable else 0}
+
+    # -- thread ------------------------------------------------------------------------------
+    def start(self) -> Commander:
+        if self._thread is not None:
+            raise RuntimeError("commander already started")
+        self._thread = threading.Thread(target=self._run, name="commander", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """Stop ticking, then send one last enable=0 command from ``Safety.shutdown``."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        now = self.clock()
+        self._send(self.safety.shutdown(now), now, 0.0)
+
+    def _run(self) -> None:
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            delay = deadline - time.monotonic()
+            if delay > 0 and self._stop.wait(delay):
+                break
+            self.tick(lateness=max(-delay, 0.0))
+            deadline += self.period
+            behind = time.monotonic() - deadline
+            if behind > self.period:  # stalled: skip whole periods instead of a burst
+                skipped = int(behind // self.period)
+                deadline += skipped * self.period
+                self.counts["missed_periods"] += skipped
+
+    def tick(self, lateness: float = 0.0) -> SentCommand | None:
+        """One period's work: ask the safety layer, encode, send. Public for tests and for
+        running without the thread."""
+        self.counts["ticks"] += 1
+        self._lateness.append(lateness)
+        now = self.clock()
+        try:
+            command = self.safety.step(now, self.inputs(now))
+        except Exception:  # a bug upstream: send nothing; the kit times the last command out
+            self.counts["tick_errors"] += 1
+            log.exception("commander: no command at %.3f (nothing sent)", now)
+            return None
+        return self._send(command, now, lateness)
+
+    def _send(self, command: SteerCommand, now: float, lateness: float) -> SentCommand:
+        frame = self.encoder.frame(self.spec.message, self.signals(command), timestamp=now)
+        try:
+            self.bus.send(frame, timeout=self.period / 2)
+            sent = True
+            self.counts["sent"] += 1
+        except (can.CanError, OSError) as exc:
+            sent = False
+            self.counts["send_errors"] += 1
+            detail = " ".join(str(exc).split()) or type(exc).__name__
+            if self.counts["send_errors"] <= 5 or self.counts["send_errors"] % 500 == 0:
+                log.warning("commander: send failed (%d so far): %s", self.counts["send_errors"],
+                            detail)
+            if self.on_bus_error is not None:
+                self.on_bus_error(now, f"send failed: {detail}")
+        record = SentCommand(now, command, frame, sent, lateness)
+        self.records.append(record)
+        if self.on_sent is not None:
+            self.on_sent(record)
+        return record
+
+    def stats(self) -> dict:
+        """Counts and the tick lateness (jitter) in ms: mean, p99, max."""
+        late = np.asarray(self._lateness, dtype=float) * 1e3
+        jitter = ({"mean_ms": float(late.mean()), "p99_ms": float(np.percentile(late, 99)),
+                   "max_ms": float(late.max())} if late.size else {})
+        return {**self.counts, "period_ms": self.period * 1e3, "lateness": jitter}

@@ -1,0 +1,51 @@
+"""The safety suite run against every vehicle profile with an angle command."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from safety_suite import SafetySuite  # noqa: E402
+
+
+class TestDbwSafety(SafetySuite):
+    """The default drive-by-wire kit with calib/safety.toml."""
+
+    PROFILE = "dbw"
+    MAX_ANGLE_DEG = 450.0
+    MAX_RATE_DEG_S = 200.0
+    MAX_LATERAL_ACCEL = 3.6
+    MODEL_OUTPUT_MAX_DEG = 500.0
+    WHEELBASE_M = 2.85
+    STEERING_RATIO = 14.8
+    OVERRIDE_TORQUE = 2.0
+    PERIOD_S = 0.020
+    STATE_TIMEOUT_S = 0.100
+    CAMERA_TIMEOUT_S = 0.150
+    PREDICTION_TIMEOUT_S = 0.150
+    E2E_FAILURES = 5
+    BUS_ERROR_HOLD_S = 0.5
+    RECOVER_HOLD_S = 0.5
+
+
+class TestDbwTightSafety(SafetySuite):
+    """The same kit with a deliberately different configuration (a 100 Hz commander, tight
+    limits, other timeouts): the suite must hold for any consistent set of constants."""
+
+    PROFILE = "dbw"
+    CONFIG = Path(__file__).parent / "safety_tight.toml"
+    MAX_ANGLE_DEG = 90.0
+    MAX_RATE_DEG_S = 45.0
+    MAX_LATERAL_ACCEL = 2.0
+    MODEL_OUTPUT_MAX_DEG = 120.0
+    WHEELBASE_M = 2.5
+    STEERING_RATIO = 16.0
+    OVERRIDE_TORQUE = 2.0
+    PERIOD_S = 0.010
+    STATE_TIMEOUT_S = 0.050
+    CAMERA_TIMEOUT_S = 0.200
+    PREDICTION_TIMEOUT_S = 0.120
+    E2E_FAILURES = 3
+    BUS_ERROR_HOLD_S = 0.25
+    RECOVER_HOLD_S = 0.3
