@@ -71,18 +71,30 @@ def run(args: argparse.Namespace) -> int:
     else:
         channels = None  # everything on the opened bus is the vehicle bus
     stream = StateStream(profile, channels)
-    wanted = _filter(stream.validator.codec, args.id, args.message)
-    printer = _Printer(stream, wanted)
+    printer = _Printer(stream, _filter(stream.validator.codec, args.id, args.message))
+    if args.log:
+        from ..bus.logio import LogReader
+
+        reader = LogReader(args.log)  # a missing file fails here, before any summary
+        _summarised(printer, stream, lambda: _dump_log(args, reader, stream, printer))
+    else:
+        from ..bus.spec import open_bus
+
+        bus = open_bus(args.bus)
+        try:
+            _summarised(printer, stream, lambda: _dump_bus(args, bus, printer))
+        finally:
+            bus.shutdown()
+    return 0
+
+
+def _summarised(printer, stream, body) -> None:
     try:
-        if args.log:
-            _dump_log(args, stream, printer)
-        else:
-            _dump_bus(args, printer)
+        body()
     finally:
         sys.stdout.flush()
         print(f"{printer.seen} frames, {printer.shown} shown; {summary_line(stream.stats())}",
               file=sys.stderr)
-    return 0
 
 
 def _filter(codec, ids: list[int], names: list[str]):
@@ -101,23 +113,18 @@ def _filter(codec, ids: list[int], names: list[str]):
     return wanted
 
 
-def _dump_log(args, stream, printer) -> None:
-    from ..bus.logio import LogReader
-
-    reader = LogReader(args.log)
+def _dump_log(args, reader, stream, printer) -> None:
     for msg in reader:
         printer.frame(msg)
         stream.log_problems = reader.problem_count
         if args.count and printer.shown >= args.count:
             break
+    stream.log_problems = reader.problem_count
     for problem in reader.problems[:20]:
         print(f"warning: {problem}", file=sys.stderr)
 
 
-def _dump_bus(args, printer) -> None:
-    from ..bus.spec import open_bus
-
-    bus = open_bus(args.bus)
+def _dump_bus(args, bus, printer) -> None:
     label = bus.channel_info or args.bus
     duration = None if args.follow else args.duration or (None if args.count else
                                                           DEFAULT_DURATION_S)
@@ -132,8 +139,6 @@ def _dump_bus(args, printer) -> None:
                 break
     except KeyboardInterrupt:
         pass
-    finally:
-        bus.shutdown()
 
 
 class _Printer:

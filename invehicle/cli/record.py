@@ -27,25 +27,29 @@ def add_subparser(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-class _Counter:
+def _counter(limit: int | None):
     """A Listener counting frames and firing ``done`` at ``limit`` (python-can has none)."""
+    import can
 
-    def __init__(self, limit: int | None) -> None:
-        self.count = 0
-        self.limit = limit
-        self.done = threading.Event()
+    class Counter(can.Listener):
+        def __init__(self) -> None:
+            self.count = 0
+            self.errors = 0
+            self.done = threading.Event()
 
-    def on_message_received(self, msg) -> None:
-        self.count += 1
-        if self.limit is not None and self.count >= self.limit:
-            self.done.set()
+        def on_message_received(self, msg: can.Message) -> None:
+            self.count += 1
+            if limit is not None and self.count >= limit:
+                self.done.set()
 
-    def on_error(self, exc: Exception) -> bool:
-        print(f"invehicle {NAME}: warning: bus error: {exc}", file=sys.stderr)
-        return True
+        def on_error(self, exc: Exception) -> None:
+            self.errors += 1
+            if self.errors == 1 or self.errors % 1000 == 0:
+                print(f"invehicle {NAME}: warning: bus error #{self.errors}: {exc}",
+                      file=sys.stderr)
+            time.sleep(0.01)  # a bus failing on every recv must not spin this thread
 
-    def stop(self) -> None:
-        pass
+    return Counter()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     except Exception:
         bus.shutdown()
         raise
-    counter = _Counter(args.count)
+    counter = _counter(args.count)
     previous = signal.signal(signal.SIGTERM, lambda *_: counter.done.set())
     started = time.monotonic()
     notifier = can.Notifier(bus, [writer, counter], timeout=0.1)
@@ -73,10 +77,12 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        notifier.stop()  # no frame arrives after this, so the writer's file is complete
-        writer.stop()
+        # Stops the thread, then calls stop() on every listener: the writer flushes and
+        # closes its file after the last frame it will ever get.
+        notifier.stop()
         bus.shutdown()
         signal.signal(signal.SIGTERM, previous)
+    errors = f", {counter.errors} bus errors" if counter.errors else ""
     print(f"recorded {counter.count} frames in {time.monotonic() - started:.1f} s "
-          f"to {args.output}", file=sys.stderr)
+          f"to {args.output}{errors}", file=sys.stderr)
     return 0
