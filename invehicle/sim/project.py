@@ -1,0 +1,157 @@
+"""The pinhole camera of calib/camera.toml on a flat road: world -> pixels, pixels -> ground.
+
+World frame: x, y on the road plane, z up, yaw counter-clockwise from x. Camera frame (OpenCV):
+x right, y down, z forward, pitched nose-down by the calibrated pitch. Because the road is
+flat and the camera rides at a fixed height and pitch, the ground point under every pixel
+(forward and left distance from the lens) is fixed: :class:`PinholeCamera` computes it once,
+which is what makes texturing the road a single ``cv2.remap`` per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera.calib import CameraCalib
+
+__all__ = ["NEAR_M", "CameraPose", "PinholeCamera"]
+
+NEAR_M = 0.3  # near clipping distance along the optical axis
+_LIMIT = 20000.0  # pixel coordinates are clamped here before fixed-point conversion
+
+
+@dataclass(frozen=True, slots=True)
+class CameraPose:
+    """Lens position on the road plane (m) and the heading it looks along (rad)."""
+
+    x: float
+    y: float
+    yaw: float
+
+    @property
+    def cos(self) -> float:
+        return math.cos(self.yaw)
+
+    @property
+    def sin(self) -> float:
+        return math.sin(self.yaw)
+
+
+class PinholeCamera:
+    """Projection for one calibrated camera; fixed-point output uses ``SHIFT`` fraction bits."""
+
+    SHIFT = 2
+    ONE = 1 << SHIFT
+
+    def __init__(self, calib: CameraCalib) -> None:
+        self.calib = calib
+        self.width, self.height = calib.width, calib.height
+        self.fx, self.fy, self.cx, self.cy = calib.fx, calib.fy, calib.cx, calib.cy
+        self.h = calib.mount_height_m
+        self.cp, self.sp = math.cos(calib.pitch_rad), math.sin(calib.pitch_rad)
+        self.horizon_v = self.cy - self.fy * math.tan(calib.pitch_rad)
+        self.ground_row = min(max(int(math.floor(self.horizon_v)) + 1, 0), self.height - 1)
+        self.forward, self.left = self._ground_maps()
+
+    def pose_of(self, x: float, y: float, yaw: float) -> CameraPose:
+        """The lens pose of a vehicle whose rear axle is at (x, y) heading ``yaw``."""
+        fwd = self.calib.mount_forward_m
+        return CameraPose(x + fwd * math.cos(yaw), y + fwd * math.sin(yaw), yaw)
+
+    def _ground_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        rows = np.arange(self.ground_row, self.height, dtype=np.float64) + 0.5
+        cols = np.arange(self.width, dtype=np.float64) + 0.5
+        ny = (rows - self.cy) / self.fy
+        nx = (cols - self.cx) / self.fx
+        down = ny * self.cp + self.sp  # ray components in the level (unpitched) frame
+        ahead = -ny * self.sp + self.cp
+        t = self.h / np.maximum(down, 1e-6)
+        forward = np.repeat((t * ahead)[:, None], self.width, axis=1)
+        left = -(t[:, None] * nx[None, :])
+        return forward.astype(np.float32), left.astype(np.float32)
+
+    def row_distance(self) -> np.ndarray:
+        """Forward ground distance (m) of each ground row at the image centre column."""
+        return self.forward[:, self.width // 2].astype(np.float64)
+
+    def to_camera(self, pose: CameraPose, x: np.ndarray, y: np.ndarray,
+                  z: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World points -> camera coordinates (x right, y down, z forward), metres."""
+        dx, dy = x - pose.x, y - pose.y
+        ahead = dx * pose.cos + dy * pose.sin
+        left = -dx * pose.sin + dy * pose.cos
+        down = self.h - z
+        zc = down * self.sp + ahead * self.cp
+        yc = down * self.cp - ahead * self.sp
+        return -left, yc, zc
+
+    def to_pixels(self, xc: np.ndarray, yc: np.ndarray,
+                  zc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera coordinates (z > 0) -> float pixel coordinates, clamped far outside."""
+        inv = 1.0 / np.maximum(zc, NEAR_M * 0.5)
+        u = np.clip(self.cx + self.fx * xc * inv, -_LIMIT, _LIMIT)
+        v = np.clip(self.cy + self.fy * yc * inv, -_LIMIT, _LIMIT)
+        return u, v
+
+    def fixed(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Float pixels -> int32 (N, 2) fixed-point points for cv2 drawing with ``SHIFT``."""
+        pts = np.empty((len(u), 2), dtype=np.int32)
+        pts[:, 0] = np.rint(u * self.ONE)
+        pts[:, 1] = np.rint(v * self.ONE)
+        return pts
+
+    def polygon(self, pose: CameraPose, x: np.ndarray, y: np.ndarray,
+                z: np.ndarray | float) -> np.ndarray | None:
+        """One world polygon -> fixed-point image polygon, clipped at the near plane."""
+        xc, yc, zc = self.to_camera(pose, x, y, z)
+        if zc.min() < NEAR_M:
+            if zc.max() < NEAR_M:
+                return None
+            xc, yc, zc = _clip_near(xc, yc, np.broadcast_to(zc, xc.shape))
+            if len(zc) < 3:
+                return None
+        u, v = self.to_pixels(xc, yc, zc)
+        return self.fixed(u, v)
+
+
+    def polygons(self, pose: CameraPose, x: np.ndarray, y: np.ndarray,
+                 z: np.ndarray | float) -> list[np.ndarray]:
+        """Many world polygons of k vertices each, (n, k) arrays -> fixed-point polygons.
+
+        Polygons wholly in front of the near plane are projected in one vectorised step; the
+        few that cross it are clipped one by one; those wholly behind are left out.
+        """
+        xc, yc, zc = self.to_camera(pose, x, y, z)
+        zc = np.broadcast_to(zc, xc.shape)
+        front = zc.min(axis=1) >= NEAR_M
+        out: list[np.ndarray] = []
+        if front.any():
+            u, v = self.to_pixels(xc[front], yc[front], zc[front])
+            pts = np.stack([np.rint(u * self.ONE), np.rint(v * self.ONE)], axis=2)
+            out.extend(pts.astype(np.int32))
+        for i in np.nonzero(~front & (zc.max(axis=1) >= NEAR_M))[0]:
+            cx, cy, cz = _clip_near(xc[i], yc[i], zc[i])
+            if len(cz) >= 3:
+                u, v = self.to_pixels(cx, cy, cz)
+                out.append(self.fixed(u, v))
+        return out
+
+
+def _clip_near(xc: np.ndarray, yc: np.ndarray, zc: np.ndarray):
+    """Sutherland-Hodgman against z = NEAR_M for one small polygon (hand-written: OpenCV has
+    no 3-D clipping, and only the few polygons that cross the near plane come here)."""
+    out_x, out_y, out_z = [], [], []
+    n = len(zc)
+    for i in range(n):
+        j = (i + 1) % n
+        zi, zj = zc[i], zc[j]
+        if zi >= NEAR_M:
+            out_x.append(xc[i]), out_y.append(yc[i]), out_z.append(zi)
+        if (zi >= NEAR_M) != (zj >= NEAR_M):
+            f = (NEAR_M - zi) / (zj - zi)
+            out_x.append(xc[i] + f * (xc[j] - xc[i]))
+            out_y.append(yc[i] + f * (yc[j] - yc[i]))
+            out_z.append(NEAR_M)
+    return np.array(out_x), np.array(out_y), np.array(out_z)

@@ -1,0 +1,326 @@
+"""Roadside props: trees, bushes, utility poles with wires, signs, houses and guard rails.
+
+Props are billboards or convex solids: cheap to draw (a few OpenCV primitives each) and, sorted
+far to near by the renderer, correctly layered. Positions of everything in view are transformed
+in one vectorised step per kind; the per-prop Python work is only the drawing calls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import cv2
+import numpy as np
+
+from .lighting import Light, lit, lit_many
+from .project import NEAR_M, CameraPose, PinholeCamera
+from .scene import Scene
+from .solid import draw_solid
+
+__all__ = ["PropPainter", "Drawable"]
+
+Drawable = tuple[float, Callable[[np.ndarray], None]]  # (depth m, draw(img))
+
+_S = PinholeCamera.SHIFT
+_ONE = PinholeCamera.ONE
+_HOUSE_WALLS = [(228, 232, 236), (170, 200, 215), (200, 185, 160), (70, 85, 150),
+                (150, 160, 165), (120, 160, 190)]
+_ROOFS = [(60, 60, 65), (40, 55, 95), (70, 75, 80), (45, 45, 120)]
+_SIGNS = [(60, 120, 30), (235, 235, 235), (30, 190, 235), (150, 70, 20)]
+_VIEW_M = 220.0
+
+
+class PropPainter:
+    """Collects the props in view of one frame as depth-tagged draw calls."""
+
+    def __init__(self, cam: PinholeCamera, scene: Scene) -> None:
+        self.cam, self.scene = cam, scene
+
+    def collect(self, pose: CameraPose, s_cam: float, light: Light, haze_m: float,
+                shade: float) -> list[Drawable]:
+        out: list[Drawable] = []
+        self._trees(out, pose, s_cam, light, haze_m)
+        self._bushes(out, pose, s_cam, light, haze_m)
+        self._poles(out, pose, s_cam, light, haze_m)
+        self._signs(out, pose, s_cam, light, haze_m)
+        self._houses(out, pose, s_cam, light, haze_m)
+        return out
+
+    def _in_view(self, pose: CameraPose, kind: str, s_cam: float, near: float = -15.0,
+                 far: float = _VIEW_M):
+        props = getattr(self.scene, kind)
+        win = props.window(s_cam + near, s_cam + far)
+        if win.start == win.stop:
+            return None
+        idx = np.arange(win.start, win.stop)
+        xc, yc, zc = self.cam.to_camera(pose, props["x"][win], props["y"][win], 0.0)
+        u = self.cam.cx + self.cam.fx * xc / np.maximum(zc, 1e-3)
+        keep = (zc > 1.0) & (u > -0.6 * self.cam.width) & (u < 1.6 * self.cam.width)
+        return props, idx[keep], zc[keep]
+
+    def _column(self, pose: CameraPose, x: float, y: float, zs) -> tuple[np.ndarray, ...]:
+        """Pixel u, v of points at heights ``zs`` above a ground point, and its depth."""
+        xc, yc, zc = self.cam.to_camera(pose, np.full(len(zs), x), np.full(len(zs), y),
+                                        np.asarray(zs, dtype=np.float64))
+        u, v = self.cam.to_pixels(xc, yc, zc)
+        return u, v, zc
+
+    # --- trees and bushes ------------------------------------------------------------------
+    def _trees(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+        found = self._in_view(pose, "trees", s_cam, far=190.0)
+        if found is None:
+            return
+        t, idx, depth = found
+        conifer = t["conifer"][idx] > 0.5
+        r, cz, th = t["crown_r"][idx], t["crown_z"][idx], t["trunk_h"][idx]
+        heights = np.stack([np.zeros_like(r), th, np.where(conifer, cz * 1.55, cz)], 1)
+        n = len(idx)
+        xc, yc, zc = self.cam.to_camera(pose, np.repeat(t["x"][idx], 3).reshape(n, 3),
+                                        np.repeat(t["y"][idx], 3).reshape(n, 3), heights)
+        u, v = self.cam.to_pixels(xc, yc, zc)
+        lo = light.ambient * 0.7 + light.sun * 0.25
+        hi = light.ambient * 0.9 + light.sun * 0.75
+        haze = 1.0 - np.exp(-depth / haze_m)
+        sh = t["shade"][idx][:, None]
+        green = np.array([35.0, 75.0, 40.0]) + sh * np.array([25.0, 45.0, 45.0])
+        green = np.where(conifer[:, None], green * np.array([1.0, 0.8, 0.6]), green)
+        dark, bright = lit_many(green, lo, light, haze), lit_many(green, hi, light, haze)
+        trunk = lit_many(np.tile([45.0, 60.0, 75.0], (n, 1)), lo, light, haze)
+        sun_side = -1.0 if math.sin(light.sun_az - pose.yaw) > 0 else 1.0
+        scale = self.cam.fx / depth
+        for k in range(n):
+            out.append((float(depth[k]), _tree_draw(u[k], v[k], float(r[k] * scale[k]),
+                                                    bool(conifer[k]), float(scale[k]), dark[k],
+                                                    bright[k], trunk[k], sun_side)))
+
+    def _bushes(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+        found = self._in_view(pose, "bushes", s_cam, far=120.0)
+        if found is None:
+            return
+        b, idx, depth = found
+        n = len(idx)
+        xc, yc, zc = self.cam.to_camera(pose, b["x"][idx], b["y"][idx], b["r"][idx] * 0.55)
+        u, v = self.cam.to_pixels(xc, yc, zc)
+        sh = b["shade"][idx][:, None]
+        green = np.array([30.0, 80.0, 60.0]) + sh * np.array([30.0, 40.0, 30.0])
+        colours = lit_many(green, light.ambient * 0.8 + light.sun * 0.45, light,
+                           1.0 - np.exp(-depth / haze_m))
+        rad = b["r"][idx] * self.cam.fx / depth
+        for k in range(n):
+            centre = _pt(u[k], v[k])
+            axes = (int(rad[k] * _ONE), int(rad[k] * 0.6 * _ONE))
+
+            def draw(img, centre=centre, axes=axes, colour=colours[k]) -> None:
+                cv2.ellipse(img, centre, axes, 0.0, 0.0, 360.0, colour, -1, cv2.LINE_AA, _S)
+            out.append((float(depth[k]), draw))
+
+    # --- poles and wires -------------------------------------------------------------------
+    def _poles(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+        found = self._in_view(pose, "poles", s_cam, near=-60.0)
+        if found is None:
+            return
+        p, idx, depth = found
+        for i, z in zip(idx, depth, strict=True):
+            out.append((float(z), self._pole_fn(pose, p, int(i), float(z), light, haze_m)))
+
+    def _pole_fn(self, pose, p, i: int, z: float, light: Light, haze_m: float):
+        cam, road = self.cam, self.scene.road
+        haze = 1.0 - math.exp(-z / haze_m)
+        colour = lit((62, 78, 92), light.ambient * 0.8 + light.sun * 0.3, light, haze)
+        wire_c = lit((40, 40, 40), light.ambient, light, haze * 0.7)
+        height = p["height"][i]
+        u, v, _ = self._column(pose, p["x"][i], p["y"][i], [0.0, height])
+        w = max(0.6, 0.26 * cam.fx / z)
+        s, d = p["s"][i], p["d"][i]
+        arm = np.array([-0.9, 0.0, 0.9])
+        ax, ay = road.to_world(np.full(3, s), d + arm)
+        wires = []
+        if i + 1 < len(p) and abs(p["d"][i + 1] - d) < 2.5 and 0 < p["s"][i + 1] - s < 80.0:
+            bx, by = road.to_world(np.full(3, p["s"][i + 1]), p["d"][i + 1] + arm)
+            tt = np.linspace(0.0, 1.0, 7)
+            hz = height - 0.5 - 0.9 * 4.0 * tt * (1.0 - tt)
+            for k in range(3):
+                wx = ax[k] + (bx[k] - ax[k]) * tt
+                wy = ay[k] + (by[k] - ay[k]) * tt
+                xc, yc, zc = cam.to_camera(pose, wx, wy, hz)
+                ok = zc > NEAR_M * 3
+                if ok.sum() >= 2:
+                    wu, wv = cam.to_pixels(xc[ok], yc[ok], zc[ok])
+                    wires.append(cam.fixed(wu, wv))
+        xc, yc, zc = cam.to_camera(pose, ax, ay, np.full(3, height - 0.5))
+        arm_px = None
+        if (zc > NEAR_M).all():
+            au, av = cam.to_pixels(xc, yc, zc)
+            arm_px = cam.fixed(au[[0, 2]], av[[0, 2]])
+
+        def draw(img: np.ndarray) -> None:
+            cv2.rectangle(img, _pt(u[0] - w / 2, v[0]), _pt(u[0] + w / 2, v[1]), colour, -1,
+                          cv2.LINE_8, _S)
+            if arm_px is not None:
+                cv2.line(img, tuple(arm_px[0]), tuple(arm_px[1]), colour,
+                         max(1, int(w * 0.6)), cv2.LINE_AA, _S)
+            if wires:
+                cv2.polylines(img, wires, False, wire_c, 1, cv2.LINE_AA, _S)
+        return draw
+
+    # --- signs -----------------------------------------------------------------------------
+    def _signs(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+        found = self._in_view(pose, "signs", s_cam, far=160.0)
+        if found is None:
+            return
+        g, idx, depth = found
+        for i, z in zip(idx, depth, strict=True):
+            out.append((float(z), self._sign_fn(pose, g, int(i), float(z), light, haze_m)))
+
+    def _sign_fn(self, pose, g, i: int, z: float, light: Light, haze_m: float):
+        cam, road = self.cam, self.scene.road
+        haze = 1.0 - math.exp(-z / haze_m)
+        kind = int(g["colour"][i])
+        level = light.ambient + light.sun * 0.5
+        plate = lit(_SIGNS[kind], level * 1.1, light, haze)
+        post = lit((150, 150, 150), level, light, haze)
+        s, d, w, h, ph = (g[k][i] for k in ("s", "d", "w", "h", "post_h"))
+        u, v, _ = self._column(pose, g["x"][i], g["y"][i], [0.0, ph])
+        lat = np.array([-w / 2, w / 2, w / 2, -w / 2])
+        hz = np.array([ph, ph, ph + h, ph + h])
+        if kind == 2:  # yellow warning diamond
+            lat = np.array([0.0, w / 2, 0.0, -w / 2])
+            hz = np.array([ph, ph + h / 2, ph + h, ph + h / 2])
+        px, py = road.to_world(np.full(4, s), d + lat)
+        poly = cam.polygon(pose, px, py, hz)
+        pw = max(0.5, 0.08 * cam.fx / z)
+
+        def draw(img: np.ndarray) -> None:
+            cv2.rectangle(img, _pt(u[0] - pw, v[0]), _pt(u[0] + pw, v[1]), post, -1,
+                          cv2.LINE_8, _S)
+            if poly is not None:
+                cv2.fillConvexPoly(img, poly, plate, cv2.LINE_AA, _S)
+                if kind == 1:  # black lettering rows on a white plate
+                    c = poly.mean(axis=0)
+                    cv2.polylines(img, [((poly - c) * 0.6 + c).astype(np.int32)], True,
+                                  lit((30, 30, 30), level, light, haze), 1, cv2.LINE_AA, _S)
+        return draw
+
+    # --- houses ----------------------------------------------------------------------------
+    def _houses(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+        found = self._in_view(pose, "houses", s_cam, near=-25.0)
+        if found is None:
+            return
+        hs, idx, depth = found
+        for i, z in zip(idx, depth, strict=True):
+            out.append((float(z) + 4.0, self._house_fn(pose, hs, int(i), float(z), light,
+                                                        haze_m)))
+
+    def _house_fn(self, pose, hs, i: int, z: float, light: Light, haze_m: float):
+        road = self.scene.road
+        haze = 1.0 - math.exp(-z / haze_m)
+        s, d, wdt, dep, hgt = (hs[k][i] for k in ("s", "d", "width", "depth", "height"))
+        side = 1.0 if d > 0 else -1.0
+        ss = np.array([s - wdt / 2, s - wdt / 2, s + wdt / 2, s + wdt / 2])
+        dd = d + side * np.array([0.0, dep, dep, 0.0])  # near edge first, facing the road
+        gx, gy = road.to_world(ss, dd)
+        ridge = hgt + 0.35 * dep
+        rx, ry = road.to_world(np.array([s - wdt / 2, s + wdt / 2]), np.full(2, d + side * dep / 2))
+        verts = np.array([[gx[0], gy[0], 0], [gx[1], gy[1], 0], [gx[2], gy[2], 0],
+                          [gx[3], gy[3], 0], [gx[0], gy[0], hgt], [gx[1], gy[1], hgt],
+                          [gx[2], gy[2], hgt], [gx[3], gy[3], hgt],
+                          [rx[0], ry[0], ridge], [rx[1], ry[1], ridge]])
+        # counter-clockwise from outside for a house left of the road; mirrored on the right
+        faces = {"front": (0, 3, 7, 4), "back": (1, 5, 6, 2), "end0": (0, 4, 8, 5, 1),
+                 "end1": (3, 2, 6, 9, 7), "roof_f": (4, 7, 9, 8), "roof_b": (5, 8, 9, 6)}
+        if side < 0:
+            faces = {k: tuple(reversed(v)) for k, v in faces.items()}
+        wall = _HOUSE_WALLS[int(hs["colour"][i] * len(_HOUSE_WALLS)) % len(_HOUSE_WALLS)]
+        roof = _ROOFS[int(hs["roof"][i] * len(_ROOFS)) % len(_ROOFS)]
+        colours = {"front": wall, "back": wall, "end0": wall, "end1": wall,
+                   "roof_f": roof, "roof_b": roof}
+        win = self._windows(pose, s, d, wdt, hgt, side)
+
+        def draw(img: np.ndarray) -> None:
+            shown = draw_solid(img, self.cam, pose, verts, faces, colours, light, haze,
+                               only=("front", "back", "end0", "end1"))
+            draw_solid(img, self.cam, pose, verts, faces, colours, light, haze,
+                       only=("roof_f", "roof_b"))
+            if "front" in shown:
+                glass = lit((70, 60, 50), light.ambient * 1.2, light, haze)
+                for poly in win:
+                    cv2.fillConvexPoly(img, poly, glass, cv2.LINE_AA, _S)
+        return draw
+
+    def _windows(self, pose, s: float, d: float, wdt: float, hgt: float,
+                 side: float) -> list[np.ndarray]:
+        road, out = self.scene.road, []
+        n = max(1, int(wdt / 4.0))
+        for k in range(n):
+            c = s - wdt / 2 + (k + 0.5) * wdt / n
+            ss = np.array([c - 0.6, c + 0.6, c + 0.6, c - 0.6])
+            x, y = road.to_world(ss, np.full(4, d - side * 0.02))
+            zz = np.array([hgt * 0.35, hgt * 0.35, hgt * 0.35 + 1.1, hgt * 0.35 + 1.1])
+            poly = self.cam.polygon(pose, x, y, zz)
+            if poly is not None:
+                out.append(poly)
+        return out
+
+    # --- guard rails (drawn before the other props: they hug the road) ----------------------
+    def draw_guardrails(self, img: np.ndarray, pose: CameraPose, s_cam: float, light: Light,
+                        haze_m: float) -> None:
+        lay = self.scene.layout
+        for s0, s1, side in self.scene.guardrails:
+            a, b = max(s0, s_cam + 1.5), min(s1, s_cam + 160.0)
+            if b <= a:
+                continue
+            d = (lay.right_edge - lay.shoulder_m - 0.4) if side < 0 else (
+                lay.left_edge + lay.shoulder_m + 0.4)
+            ss = np.concatenate([np.linspace(a, min(b, a + 20.0), 8),
+                                 np.geomspace(min(b, a + 20.0) + 1.0, b + 1.0, 16) - 1.0])
+            x, y = self.scene.road.to_world(ss, np.full_like(ss, d))
+            level = light.ambient + light.sun * 0.4
+            colour = lit((175, 180, 182), level, light, 1.0 - math.exp(-60.0 / haze_m))
+            lo = self.cam.polygon(pose, np.concatenate([x, x[::-1]]),
+                                  np.concatenate([y, y[::-1]]),
+                                  np.concatenate([np.full(len(x), 0.55), np.full(len(x), 0.85)]))
+            if lo is not None:
+                cv2.fillPoly(img, [lo], colour, cv2.LINE_AA, _S)
+            post = lit((90, 95, 100), level, light, 0.2)
+            xc, yc, zc = self.cam.to_camera(pose, np.repeat(x, 2).reshape(-1, 2),
+                                            np.repeat(y, 2).reshape(-1, 2), np.array([0.0, 0.6]))
+            u, v = self.cam.to_pixels(xc, yc, zc)
+            for k in np.nonzero(zc.min(axis=1) > 1.0)[0]:
+                cv2.line(img, _pt(u[k, 0], v[k, 0]), _pt(u[k, 1], v[k, 1]), post,
+                         max(1, int(0.12 * self.cam.fx / zc[k, 0])), cv2.LINE_8, _S)
+
+
+def _tree_draw(u: np.ndarray, v: np.ndarray, rp: float, conifer: bool, scale: float,
+               dark, bright, trunk, sun_side: float):
+    """Draw call for one tree: u, v of foot, trunk top and crown centre (or conifer tip)."""
+    u0, v0, v1 = float(u[0]), float(v[0]), float(v[1])
+    w = max(0.5, 0.35 * scale * (1.6 if conifer else 1.0))
+    line = cv2.LINE_AA if rp > 6.0 else cv2.LINE_8
+
+    def draw(img: np.ndarray) -> None:
+        cv2.rectangle(img, _pt(u0 - w / 2, v0), _pt(u0 + w / 2, v1), trunk, -1, cv2.LINE_8, _S)
+        if conifer:
+            tip = (float(u[2]), float(v[2]))
+            tri = np.array([tip, (u0 - rp, v1), (u0 + rp, v1)])
+            cv2.fillConvexPoly(img, _pts(tri), dark, line, _S)
+            if rp > 2.0:
+                half = np.array([tip, (u0 + sun_side * rp, v1), (u0, v1)])
+                cv2.fillConvexPoly(img, _pts(half), bright, line, _S)
+            return
+        vc = float(v[2])
+        cv2.circle(img, _pt(u0, vc), int(rp * _ONE), dark, -1, line, _S)
+        if rp > 2.0:
+            cv2.circle(img, _pt(u0 + sun_side * 0.3 * rp, vc - 0.25 * rp),
+                       int(0.62 * rp * _ONE), bright, -1, line, _S)
+            cv2.circle(img, _pt(u0 - sun_side * 0.45 * rp, vc + 0.2 * rp),
+                       int(0.5 * rp * _ONE), dark, -1, line, _S)
+    return draw
+
+
+def _pt(u: float, v: float) -> tuple[int, int]:
+    return int(round(u * _ONE)), int(round(v * _ONE))
+
+
+def _pts(arr: np.ndarray) -> np.ndarray:
+    return np.rint(arr * _ONE).astype(np.int32)

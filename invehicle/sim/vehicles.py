@@ -1,0 +1,124 @@
+"""Other vehicles as convex solids: an under-body (wheels), a body and a glass cabin, with
+tail lights, brake lights, headlights and a number plate.
+
+A sedan, SUV, van or truck is two or three stacked convex solids; drawing the lower one first
+is correct because the camera (1.45 m up) never sees a lower part in front of an upper one.
+At dusk, in tunnels or when braking, lights also leave a glow for the renderer to add after
+exposure.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from .lighting import Light, lit
+from .project import CameraPose, PinholeCamera
+from .props import Drawable
+from .solid import BOX_FACES, box_vertices, draw_solid, local_to_world
+from .traffic import CarView
+
+__all__ = ["VehiclePainter", "Glow"]
+
+Glow = tuple[float, float, float, tuple[float, float, float]]  # u, v, radius px, BGR
+_S = PinholeCamera.SHIFT
+_GLASS = (75, 62, 52)
+_TYRE = (25, 25, 28)
+
+
+class VehiclePainter:
+    """Collects the vehicles in view as depth-tagged draw calls; lights go to ``glows``."""
+
+    def __init__(self, cam: PinholeCamera) -> None:
+        self.cam = cam
+        self.glows: list[Glow] = []
+
+    def collect(self, pose: CameraPose, cars: list[CarView], light: Light, haze_m: float,
+                lights_on: float, shade_of) -> list[Drawable]:
+        self.glows = []
+        out: list[Drawable] = []
+        for car in cars:
+            xc, _, zc = self.cam.to_camera(pose, np.array([car.x]), np.array([car.y]), 0.0)
+            z = float(zc[0])
+            if z < -car.length or z > 260.0:
+                continue
+            u = self.cam.cx + self.cam.fx * float(xc[0]) / max(z, 0.5)
+            if z > 2.0 and not -0.8 * self.cam.width < u < 1.8 * self.cam.width:
+                continue
+            out.append((max(z, 0.1), self._car_fn(pose, car, z, light, haze_m, lights_on,
+                                                  shade_of(car))))
+        return out
+
+    def _car_fn(self, pose, car: CarView, z: float, light: Light, haze_m: float,
+                lights_on: float, shade: float):
+        haze = 1.0 - math.exp(-max(z, 0.0) / haze_m)
+        hl, hw, height = car.length / 2, car.width / 2, car.height
+        solids = self._solids(car, hl, hw, height)
+
+        def draw(img: np.ndarray) -> None:
+            for verts, colours in solids:
+                draw_solid(img, self.cam, pose, verts, BOX_FACES, colours, light, haze,
+                           shade=shade)
+            self._lamps(img, pose, car, hl, hw, light, haze, lights_on, z)
+        return draw
+
+    def _solids(self, car: CarView, hl: float, hw: float, height: float):
+        body = car.colour
+        under = {"*": _TYRE}
+        x, y, h = car.x, car.y, car.heading
+        out = [(box_vertices(x, y, h, -hl + 0.5, hl - 0.5, hw - 0.08, 0.0, 0.42), under)]
+        if car.kind == "truck":
+            out.append((box_vertices(x, y, h, -hl, hl - 2.2, hw, 0.55, height), {"*": body}))
+            out.append((box_vertices(x, y, h, hl - 2.1, hl, hw - 0.1, 0.45, height * 0.8),
+                        {"*": (200, 200, 205), "front": _GLASS}))
+            return out
+        belt = {"sedan": 0.95, "suv": 1.05, "van": 1.15}[car.kind]
+        out.append((box_vertices(x, y, h, -hl, hl, hw, 0.3, belt), {"*": body}))
+        if car.kind == "van":
+            inset = (0.15, 0.9, 0.08)
+            rear, front = -hl, hl - 0.2
+        else:
+            inset = (0.3, 0.45, 0.14)
+            rear, front = -hl + (0.7 if car.kind == "sedan" else 0.35), hl - 1.5
+        cabin = box_vertices(x, y, h, rear, front, hw - 0.06, belt, height, inset)
+        out.append((cabin, {"*": _GLASS, "top": body}))
+        return out
+
+    def _lamps(self, img, pose, car: CarView, hl: float, hw: float, light: Light, haze: float,
+               lights_on: float, z: float) -> None:
+        """Tail/brake lights and plate on the rear, headlights on the front (if facing us)."""
+        cam = self.cam
+        eye_dx, eye_dy = pose.x - car.x, pose.y - car.y
+        facing = eye_dx * math.cos(car.heading) + eye_dy * math.sin(car.heading)
+        end = hl + 0.01 if facing > 0 else -hl - 0.01
+        lamp_z = (0.75, 0.92) if car.kind != "truck" else (0.7, 0.95)
+        if facing > 0:
+            lamp = (215, 235, 240)
+        else:
+            lamp = (40, 40, 235) if car.braking else (30, 30, 160)
+        bright = light.ambient + light.sun * 0.5
+        for side in (-1.0, 1.0):
+            lat = np.array([hw - 0.35, hw - 0.05, hw - 0.05, hw - 0.35]) * side
+            fwd = np.full(4, end)
+            wx, wy = local_to_world(car.x, car.y, car.heading, fwd, lat)
+            wz = np.array([lamp_z[0], lamp_z[0], lamp_z[1], lamp_z[1]])
+            poly = cam.polygon(pose, wx, wy, wz)
+            if poly is None:
+                continue
+            on = lights_on > 0.3 or (car.braking and facing < 0)
+            level = max(bright, 1.6 if on else 0.0)
+            cv2.fillConvexPoly(img, poly, lit(lamp, level, light, haze * 0.5), cv2.LINE_AA, _S)
+            if on:
+                c = poly.mean(axis=0) / PinholeCamera.ONE
+                radius = max(2.0, 0.45 * cam.fx / max(z, 1.0)) * (2.2 if facing > 0 else 1.3)
+                self.glows.append((float(c[0]), float(c[1]), radius,
+                                   (200.0, 230.0, 255.0) if facing > 0 else (40.0, 40.0, 255.0)))
+        if facing < 0:
+            lat = np.array([-0.26, 0.26, 0.26, -0.26])
+            wx, wy = local_to_world(car.x, car.y, car.heading, np.full(4, end), lat)
+            poly = cam.polygon(pose, wx, wy, np.array([0.45, 0.45, 0.58, 0.58]))
+            if poly is not None:
+                cv2.fillConvexPoly(img, poly, lit((215, 215, 215), bright, light, haze),
+                                   cv2.LINE_AA, _S)
