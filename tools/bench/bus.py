@@ -1,0 +1,168 @@
+"""Bus-layer throughput on the real Toyota log, against the physical limit of a CAN bus.
+
+Loads the log into memory first (python-can's parser, timed on its own), then times the
+per-frame work of the reader, on one core, several times (best and median):
+
+* pipeline, vehicle-bus mix: every can0 frame through validation (ID, length, checksum,
+  counter, freshness), DBC decode and field extraction, as the reader does on a live bus
+  (unknown IDs and bad lengths are rejected early, so they are cheap);
+* pipeline, decoded only: just the frames that are accepted, i.e. every frame a known message
+  that is checked, decoded and mapped to fields: the worst case per frame;
+* reference: plain cantools decode of the same accepted frames, no checks.
+
+The bus limit is 7,407 frames/s (classic CAN at 1 Mbit/s, 8-byte frames, worst-case bit
+stuffing); ``ratio_to_bus_limit`` is the decoded-only rate over it (the conservative figure).
+
+    .venv/bin/python tools/bench/bus.py [--log FILE] [--repeats N] [--json] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from invehicle.bus.logio import LogReader
+from invehicle.bus.validate import DecodedFrame
+from invehicle.paths import project_root, shared_data_dir
+from invehicle.vehicle.profile import load_profile
+from invehicle.vehicle.stream import StateStream
+
+BUS_LIMIT_FPS = 7407.0  # 1 Mbit/s, 135-bit worst-case stuffed 8-byte standard frames
+
+
+def _default_log() -> Path:
+    full = shared_data_dir() / "comma2k19-rav4" / "can.log.gz"
+    return full if full.is_file() else project_root() / "tests/fixtures/rav4/can.log.gz"
+
+
+def _pin_one_core() -> str:
+    """Run on one core, as the claim is per core; returns which (or why not)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return "not pinned (no sched_setaffinity)"
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return f"pinned to core {core}"
+
+
+def _timed(fn, repeats: int) -> list[float]:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def _pipeline(profile, frames):
+    def run() -> None:
+        stream = StateStream(profile, channels=None)
+        feed = stream.feed
+        for msg in frames:
+            feed(msg)
+    return run
+
+
+def _cantools(profile, frames):
+    decode = profile.db.decode_message
+
+    def run() -> None:
+        for msg in frames:
+            decode(msg.arbitration_id, msg.data, decode_choices=False)
+    return run
+
+
+def _machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"{platform.system()} {platform.release()}")
+
+
+def measure(log: Path, vehicle: str, channel: str, repeats: int) -> dict:
+    pinned = _pin_one_core()
+    profile = load_profile(vehicle)
+    start = time.perf_counter()
+    reader = LogReader(log)
+    frames = list(reader)
+    parse_s = time.perf_counter() - start
+    bus = [m for m in frames if str(m.channel) == channel]
+    probe = StateStream(profile, channels=None)
+    accepted = [m for m in bus if isinstance(probe.feed(m)[0], DecodedFrame)]
+    rows = {}
+    for name, fn, n in (("pipeline, vehicle-bus mix", _pipeline(profile, bus), len(bus)),
+                        ("pipeline, decoded only", _pipeline(profile, accepted), len(accepted)),
+                        ("reference: cantools decode only", _cantools(profile, accepted),
+                         len(accepted))):
+        times = _timed(fn, repeats)
+        rows[name] = {"frames": n, "best_s": min(times), "median_s": statistics.median(times),
+                      "fps_best": n / min(times), "fps_median": n / statistics.median(times)}
+    rows["python-can log parsing (reference)"] = {
+        "frames": len(frames), "best_s": parse_s, "median_s": parse_s,
+        "fps_best": len(frames) / parse_s, "fps_median": len(frames) / parse_s}
+    worst = rows["pipeline, decoded only"]
+    return {
+        "log": str(log), "vehicle": vehicle, "channel": channel, "repeats": repeats,
+        "machine": _machine(), "cpu": pinned, "date": datetime.date.today().isoformat(),
+        "bus_limit_fps": BUS_LIMIT_FPS, "rows": rows,
+        "us_per_frame_decoded": 1e6 / worst["fps_median"],
+        "ratio_to_bus_limit": worst["fps_median"] / BUS_LIMIT_FPS,
+        "ratio_mixed_to_bus_limit": rows["pipeline, vehicle-bus mix"]["fps_median"]
+        / BUS_LIMIT_FPS,
+        "log_problems": reader.problem_count,
+    }
+
+
+def table(result: dict) -> str:
+    lines = [f"bus-layer throughput, {result['log']} ({result['channel']}), "
+             f"{result['repeats']} repeats, {result['cpu']}",
+             f"machine: {result['machine']}; {result['date']}",
+             f"{'stage':<36} {'frames':>8} {'median fps':>12} {'best fps':>12} {'x bus':>7}",
+             "-" * 79]
+    for name, row in result["rows"].items():
+        lines.append(f"{name:<36} {row['frames']:>8,} {row['fps_median']:>12,.0f} "
+                     f"{row['fps_best']:>12,.0f} {row['fps_median'] / BUS_LIMIT_FPS:>6.1f}x")
+    lines.append("-" * 79)
+    lines.append(f"bus limit {BUS_LIMIT_FPS:,.0f} frames/s (1 Mbit/s, worst-case stuffing); "
+                 f"decoded-only {result['us_per_frame_decoded']:.1f} us/frame = "
+                 f"{result['ratio_to_bus_limit']:.1f}x the bus limit on one core")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--log", type=Path, default=None, help="default: the real RAV4 log")
+    parser.add_argument("--vehicle", default="toyota_rav4")
+    parser.add_argument("--channel", default="can0", help="the vehicle-bus channel in the log")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", action="store_true", help="last line: one JSON object")
+    parser.add_argument("--out", type=Path, help="also write the JSON result here")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
+    log = args.log or _default_log()
+    if not log.is_file():
+        parser.error(f"{log}: log file not found")
+    result = measure(log, args.vehicle, args.channel, args.repeats)
+    print(table(result))
+    if args.out:
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
