@@ -1,0 +1,149 @@
+"""``invehicle train``: train Deep Steering or PilotNet on drives or the Udacity layout.
+
+Multi-process / multi-machine: ``torchrun --nproc_per_node N -m invehicle train ...`` (the
+trainer joins torchrun's process group and uses DistributedDataParallel).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+NAME = "train"
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    if w < 8 or h < 8:
+        raise argparse.ArgumentTypeError(f"size too small: {text!r}")
+    return w, h
+
+
+def _mirror(text: str) -> tuple[str, tuple[int, int, int]]:
+    if text in ("none", "mix"):
+        return text, (0, 0, 0)
+    kind, _, rest = text.partition(":")
+    try:
+        phases = tuple(int(v) for v in rest.split(","))
+    except ValueError:
+        phases = ()
+    if kind != "phases" or len(phases) != 3 or min(phases) < 0 or sum(phases) < 1:
+        raise argparse.ArgumentTypeError("expected none, mix or phases:E1,E2,E3 (epochs on "
+                                         "original, mirrored only, original again)")
+    return "phases", phases  # type: ignore[return-value]
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        NAME, help="train a steering model (Deep Steering or PilotNet)",
+        description="Train on drive folders (drive:DIR, e.g. from 'invehicle sim generate' or "
+                    "'invehicle record') or the Udacity layout (udacity:DIR: frames/ + "
+                    "labels.csv). Validation holds out contiguous time chunks. Writes "
+                    "OUT/best.pt, OUT/last.pt (resumable), OUT/log.csv, OUT/steps.csv, "
+                    "OUT/loss.png.")
+    p.add_argument("--data", action="append", required=True, metavar="SPEC",
+                   help="udacity:DIR or drive:DIR (globs allowed; repeatable)")
+    p.add_argument("-o", "--out", required=True, type=Path, help="output folder")
+    p.add_argument("--model", choices=("deep_steering", "pilotnet"), default="deep_steering")
+    p.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
+    p.add_argument("--ablation", choices=("no_residual", "no_feedback", "no_convlstm"))
+    p.add_argument("--feedback", choices=("autoregressive", "measured"),
+                   default="autoregressive",
+                   help="test-time feedback: own predictions (camera-only data) or the "
+                        "measured vehicle state (the car)")
+    g = p.add_argument_group("validation split")
+    g.add_argument("--val-fraction", type=float, default=0.05,
+                   help="fraction held out at the end of each chunk (default 0.05)")
+    g.add_argument("--val-chunks", type=int, default=1,
+                   help="time chunks per sequence, each with its own held-out tail")
+    g.add_argument("--val-data", action="append", default=[], metavar="SPEC",
+                   help="validate on separate data instead of a split")
+    g = p.add_argument_group("the paper's data reductions and augmentation")
+    g.add_argument("--input-size", type=_size, metavar="WxH", help="network input size")
+    g.add_argument("--crop-top", type=float, help="fraction of the image height removed on top")
+    g.add_argument("--temporal-subsample", type=int, default=1, metavar="K",
+                   help="keep every K-th frame of the training data")
+    g.add_argument("--salient-deg", type=float, metavar="DEG",
+                   help="train only on frames with |angle| >= DEG and their neighbours")
+    g.add_argument("--salient-neighbours", type=int, default=10, metavar="N")
+    g.add_argument("--mirror", type=_mirror, default=("none", (0, 0, 0)),
+                   help="none, mix (original + mirrored each epoch) or phases:E1,E2,E3")
+    g = p.add_argument_group("recipe")
+    g.add_argument("--epochs", type=int, default=30)
+    g.add_argument("--lr", type=float, default=1e-4)
+    g.add_argument("--weight-decay", type=float, default=5e-5)
+    g.add_argument("--batch", type=int, default=4, help="clips per batch (PilotNet: frames "
+                   "per batch is --frame-batch)")
+    g.add_argument("--frame-batch", type=int, default=32)
+    g.add_argument("--clip-grad", type=float, default=15.0)
+    g.add_argument("--aux-weight", type=float, default=0.1)
+    g.add_argument("--run-windows", type=int, default=16)
+    g.add_argument("--fc-dropout", type=float)
+    g.add_argument("--conv-dropout", type=float)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--max-batches", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--threads", type=int, help="torch threads (default: all cores)")
+    p.add_argument("--resume", nargs="?", const="auto", metavar="CKPT",
+                   help="continue from CKPT (default OUT/last.pt) with the same options")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    out: dict = {}
+    if args.input_size:
+        out["width"], out["height"] = args.input_size
+    for name in ("crop_top", "fc_dropout", "conv_dropout"):
+        if getattr(args, name) is not None:
+            out[name] = getattr(args, name)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..errors import ConfigError
+    from ..train.ddp import init_from_env, shutdown
+    from ..train.loop import TrainConfig
+    from ..train.report import plot_losses
+    from ..train.session import TrainRequest, train
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.model == "pilotnet" and (args.ablation or args.input_size):
+        raise ConfigError("--ablation and --input-size apply to deep_steering only")
+    mirror, phases = args.mirror
+    recipe = TrainConfig(epochs=args.epochs, lr=args.lr, weight_decay=args.weight_decay,
+                         batch=args.batch, frame_batch=args.frame_batch,
+                         clip_grad=args.clip_grad, aux_weight=args.aux_weight,
+                         run_windows=args.run_windows, mirror=mirror, mirror_phases=phases,
+                         seed=args.seed, max_batches=args.max_batches)
+    resume = None
+    if args.resume:
+        resume = args.out / "last.pt" if args.resume == "auto" else Path(args.resume)
+    req = TrainRequest(data=args.data, out=args.out, model=args.model, preset=args.preset,
+                       ablation=args.ablation, feedback=args.feedback,
+                       overrides=_overrides(args), val_fraction=args.val_fraction,
+                       val_chunks=args.val_chunks, val_data=args.val_data,
+                       temporal_subsample=args.temporal_subsample,
+                       salient_deg=args.salient_deg, salient_neighbours=args.salient_neighbours,
+                       recipe=recipe, resume=resume)
+    ddp = init_from_env()
+    try:
+        summary = train(req, ddp)
+    finally:
+        shutdown(ddp)
+    if ddp is not None and ddp.rank != 0:
+        return 0
+    plot_losses(args.out / "log.csv", args.out / "loss.png")
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"best validation angle RMSE {summary['best_val_rmse']:.4f} rad at epoch "
+              f"{summary['best_epoch']}; {summary['best']}", file=sys.stderr)
+    return 0

@@ -1,0 +1,201 @@
+"""Contiguous labelled frame sequences and the clip batches cut from them.
+
+A :class:`Sequence` is one gap-free run of frames (already cropped/resized for a model) with its
+``(speed, torque, angle)`` labels in SI units (NaN = not labelled). Every data source (Udacity
+layout, drive folders) produces sequences; everything downstream (splits, the paper's data
+reductions, mirroring, training batches, evaluation) works on sequences, so time order is never
+lost and nothing is ever shuffled across a train/validation boundary.
+"""
+
+from __future__ import annotations
+
+import glob
+import importlib
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+
+__all__ = ["Sequence", "ClipBatch", "SOURCES", "load_data", "split_sequences", "select_frames",
+           "temporal_subsample", "salient_only", "mirrored", "clip_streams", "split_at_gaps"]
+
+log = logging.getLogger(__name__)
+
+# Data spec scheme -> "module:function" returning list[Sequence]; imported on use.
+SOURCES = {
+    "udacity": "invehicle.data.udacity:load_udacity",
+    "drive": "invehicle.data.drives:load_drive",
+}
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """``frames`` uint8 [N, H, W, 3]; ``labels`` float64 [N, 3] (speed, torque, angle) SI.
+
+    ``camera_only``: the labels are a human's angles with no vehicle bus behind them (HMB_3),
+    so at evaluation time no label may be fed to a model (autoregressive feedback only).
+    """
+
+    name: str
+    frames: np.ndarray
+    labels: np.ndarray
+    times_ns: np.ndarray
+    camera_only: bool = False
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def part(self, start: int, stop: int, suffix: str = "") -> Sequence:
+        return replace(self, name=self.name + suffix, frames=self.frames[start:stop],
+                       labels=self.labels[start:stop], times_ns=self.times_ns[start:stop])
+
+
+@dataclass(frozen=True)
+class ClipBatch:
+    """``frames`` uint8 [B, T, H, W, 3]; ``labels`` [B, T, 3] SI; ``reset[b]``: new run."""
+
+    frames: np.ndarray
+    labels: np.ndarray
+    reset: np.ndarray
+
+
+def load_data(spec: str, preprocess) -> list[Sequence]:
+    """``udacity:DIR`` or ``drive:DIR`` (DIR may be a glob); a bare DIR is recognised by its
+    files (drive.toml -> drive, labels.csv -> udacity)."""
+    scheme, sep, rest = spec.partition(":")
+    if not sep or scheme not in SOURCES:
+        scheme, rest = _guess_scheme(spec), spec
+    paths = sorted(glob.glob(rest)) if any(c in rest for c in "*?[") else [rest]
+    if not paths:
+        raise DataError(f"data {spec!r}: no folder matches")
+    module, func = SOURCES[scheme].split(":")
+    loader = getattr(importlib.import_module(module), func)
+    out: list[Sequence] = []
+    for path in paths:
+        out.extend(loader(Path(path), preprocess))
+    if not out:
+        raise DataError(f"data {spec!r}: no usable frames")
+    return out
+
+
+def _guess_scheme(spec: str) -> str:
+    root = Path(spec)
+    if (root / "drive.toml").is_file():
+        return "drive"
+    if (root / "labels.csv").is_file():
+        return "udacity"
+    raise DataError(f"data {spec!r}: expected udacity:DIR or drive:DIR (or a folder holding "
+                    "labels.csv or drive.toml)")
+
+
+def split_at_gaps(times_ns: np.ndarray, tolerance: float = 1.5) -> list[tuple[int, int]]:
+    """[start, stop) index runs without a frame interval above ``tolerance`` x the median."""
+    if len(times_ns) < 2:
+        return [(0, len(times_ns))] if len(times_ns) else []
+    dt = np.diff(times_ns.astype(np.int64))
+    limit = tolerance * float(np.median(dt))
+    cuts = np.flatnonzero((dt > limit) | (dt <= 0)) + 1
+    bounds = [0, *cuts.tolist(), len(times_ns)]
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
+
+
+def split_sequences(seqs: list[Sequence], val_fraction: float, chunks: int = 1
+                    ) -> tuple[list[Sequence], list[Sequence]]:
+    """Hold out the last ``val_fraction`` of each of ``chunks`` equal time blocks per sequence.
+
+    Both sides are contiguous runs in time; no frame crosses the split. ``chunks=1`` is "train
+    on the first part, validate on the rest" (the HMB_3 protocol).
+    """
+    if not 0.0 <= val_fraction < 1.0 or chunks < 1:
+        raise DataError("validation split: fraction must be in [0, 1) and chunks >= 1")
+    train, val = [], []
+    for seq in seqs:
+        edges = np.linspace(0, len(seq), chunks + 1).astype(int)
+        for i, (a, b) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+            cut = a + int((b - a) * (1.0 - val_fraction) + 1e-9)
+            if cut > a:
+                train.append(seq.part(a, cut, f"[{i}]train" if chunks > 1 else ""))
+            if b > cut:
+                val.append(seq.part(cut, b, f"[{i}]val" if chunks > 1 else ":val"))
+    return train, val
+
+
+def select_frames(seqs: list[Sequence], start: int | None, stop: int | None) -> list[Sequence]:
+    """Index slice [start, stop) of every sequence (eval --frames)."""
+    return [s.part(*slice(start, stop).indices(len(s))[:2]) for s in seqs
+            if len(range(*slice(start, stop).indices(len(s))))]
+
+
+def temporal_subsample(seqs: list[Sequence], every: int) -> list[Sequence]:
+    """Keep every ``every``-th frame (the paper's "temporal 1/4 subsampling" is every=4)."""
+    if every <= 1:
+        return seqs
+    return [replace(s, frames=s.frames[::every], labels=s.labels[::every],
+                    times_ns=s.times_ns[::every]) for s in seqs]
+
+
+def salient_only(seqs: list[Sequence], threshold_rad: float, neighbours: int,
+                 min_frames: int) -> list[Sequence]:
+    """Frames with |angle| >= threshold and their ``neighbours`` on each side, as runs.
+
+    Runs shorter than ``min_frames`` (a model's receptive field) cannot make a clip; they are
+    dropped and counted in the log.
+    """
+    out, dropped = [], 0
+    for seq in seqs:
+        hit = np.abs(np.nan_to_num(seq.labels[:, 2])) >= threshold_rad
+        keep = np.convolve(hit.astype(int), np.ones(2 * neighbours + 1, int), "same") > 0
+        edges = np.flatnonzero(np.diff(np.r_[0, keep.astype(int), 0]))
+        for i, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+            if b - a >= min_frames:
+                out.append(seq.part(a, b, f"[salient{i}]"))
+            else:
+                dropped += b - a
+    log.info("salient frames: kept %d runs, dropped %d frames in runs shorter than %d",
+             len(out), dropped, min_frames)
+    return out
+
+
+def mirrored(seq: Sequence) -> Sequence:
+    """Left-right mirror: flipped frames, negated angle and torque (speed unchanged)."""
+    labels = seq.labels.copy()
+    labels[:, 1:] *= -1.0
+    return replace(seq, name=seq.name + "[mirror]", frames=np.ascontiguousarray(
+        seq.frames[:, :, ::-1]), labels=labels)
+
+
+def _windows(n: int, clip: int, stride: int, offset: int) -> list[int]:
+    return list(range(offset, n - clip + 1, stride))
+
+
+def clip_streams(seqs: list[Sequence], clip: int, receptive: int, batch: int, run_windows: int,
+                 rng: np.random.Generator) -> Iterator[ClipBatch]:
+    """Batches of ``batch`` parallel streams of consecutive clips, for truncated BPTT.
+
+    Each sequence is cut into clips of ``clip`` frames that overlap by ``receptive - 1`` frames,
+    so their predicted frames tile the sequence (random start offset per call). Consecutive
+    clips are grouped into runs of ``run_windows``; runs are shuffled and dealt to the streams.
+    Within a run the recurrent state is carried from clip to clip; ``reset`` marks a run's first
+    clip. Streams are cut to the shortest one (the few clips left over differ every epoch).
+    """
+    stride = clip - receptive + 1
+    runs: list[tuple[int, list[int]]] = []
+    for i, seq in enumerate(seqs):
+        starts = _windows(len(seq), clip, stride, int(rng.integers(0, stride)))
+        runs += [(i, starts[j:j + run_windows]) for j in range(0, len(starts), run_windows)]
+    order = rng.permutation(len(runs))
+    streams: list[list[tuple[int, int, bool]]] = [[] for _ in range(batch)]
+    for r in order:
+        seq_i, starts = runs[r]
+        target = min(range(batch), key=lambda b: len(streams[b]))
+        streams[target] += [(seq_i, s, j == 0) for j, s in enumerate(starts)]
+    steps = min(len(s) for s in streams)
+    for t in range(steps):
+        items = [streams[b][t] for b in range(batch)]
+        frames = np.stack([seqs[i].frames[s:s + clip] for i, s, _ in items])
+        labels = np.stack([seqs[i].labels[s:s + clip] for i, s, _ in items])
+        yield ClipBatch(frames, labels, np.array([r for _, _, r in items]))

@@ -1,0 +1,148 @@
+"""Deep Steering sizes and switches: one dataclass, two presets, three ablations.
+
+The paper preset is the published geometry (320x240 input, first ST-Conv 16x16 stride 6 over 3
+frames, later layers as in the public Udacity winner); the cpu preset keeps the same structure at
+a size that trains on two CPU cores in minutes. Everything a checkpoint needs to rebuild the
+network is in this one object, stored as a plain dict so ``torch.load(weights_only=True)`` can
+read it back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from ..errors import ModelError
+
+__all__ = ["FIELDS", "FEEDBACK_MODES", "PRESETS", "ABLATIONS", "ModelConfig", "preset"]
+
+# Output and feedback order of every model in this package (standardised inside the network).
+FIELDS = ("speed", "torque", "angle")
+FEEDBACK_MODES = ("autoregressive", "measured")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Geometry, regularisation and ablation switches of one Deep Steering network.
+
+    ``layers`` holds one ``(channels, temporal_kernel, spatial_kernel, spatial_stride)`` per
+    ST-Conv layer, all with valid padding, so time shrinks by ``temporal_kernel - 1`` per layer.
+    ``crop_top``/``crop_bottom`` are fractions of the source image removed before resizing to
+    ``width`` x ``height`` (the paper's "top crop" reduction; the sky carries no steering cue).
+    """
+
+    preset: str = "cpu"
+    width: int = 128
+    height: int = 64
+    crop_top: float = 0.35
+    crop_bottom: float = 0.0
+    clip_frames: int = 15
+    layers: tuple[tuple[int, int, int, int], ...] = (
+        (16, 3, 8, 4), (24, 2, 5, 2), (32, 2, 3, 1), (32, 2, 3, 1))
+    feature_dim: int = 128
+    convlstm_channels: int = 32
+    convlstm_kernel: int = 3
+    lstm_hidden: int = 64
+    conv_dropout: float = 0.25
+    fc_dropout: float = 0.75
+    residual: bool = True
+    feedback: bool = True
+    convlstm: bool = True
+    feedback_mode: str = "autoregressive"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "layers", tuple(tuple(int(v) for v in layer)
+                                                 for layer in self.layers))
+        self._check()
+
+    def _check(self) -> None:
+        if self.feedback_mode not in FEEDBACK_MODES:
+            raise ModelError(f"model config: feedback_mode must be one of {FEEDBACK_MODES}, "
+                             f"got {self.feedback_mode!r}")
+        if not self.layers or any(len(layer) != 4 or min(layer) < 1 for layer in self.layers):
+            raise ModelError("model config: layers must be (channels, kt, k, stride) "
+                             "tuples of positive integers")
+        if not (self.crop_top >= 0.0 and self.crop_bottom >= 0.0
+                and self.crop_top + self.crop_bottom < 0.95):
+            raise ModelError("model config: crop_top + crop_bottom must be in [0, 0.95)")
+        for name in ("conv_dropout", "fc_dropout"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ModelError(f"model config: {name} must be in [0, 1)")
+        if self.predicted_per_clip < 1:
+            raise ModelError(f"model config: clip_frames {self.clip_frames} is shorter than the "
+                             f"receptive field {self.receptive_frames}")
+        sizes = self.spatial_sizes()
+        if min(min(s) for s in sizes) < 1:
+            raise ModelError(f"model config: input {self.width}x{self.height} is too small for "
+                             f"the ST-Conv layers (sizes {sizes})")
+        if self.convlstm_kernel % 2 != 1:
+            raise ModelError("model config: convlstm_kernel must be odd ('same' padding)")
+
+    @property
+    def receptive_frames(self) -> int:
+        """Frames one output depends on: 1 + sum(kt - 1) over the ST-Conv layers."""
+        return 1 + sum(layer[1] - 1 for layer in self.layers)
+
+    @property
+    def predicted_per_clip(self) -> int:
+        """Outputs of one clip: frames with a full receptive field inside it."""
+        return self.clip_frames - self.receptive_frames + 1
+
+    def spatial_sizes(self) -> list[tuple[int, int]]:
+        """(height, width) of every ST-Conv layer's output (valid convolutions)."""
+        h, w, out = self.height, self.width, []
+        for _c, _kt, k, s in self.layers:
+            h, w = (h - k) // s + 1, (w - k) // s + 1
+            out.append((h, w))
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["layers"] = [list(layer) for layer in self.layers]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        """Rebuild from a checkpoint's dict; unknown or mistyped keys are one-line errors."""
+        if not isinstance(data, dict):
+            raise ModelError("model config: expected a table")
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ModelError(f"model config: unknown keys {unknown}")
+        try:
+            return cls(**data)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"model config: {exc}") from exc
+
+    def with_(self, **changes: Any) -> ModelConfig:
+        """A copy with ``changes`` applied (validated again)."""
+        return replace(self, **changes)
+
+
+PRESETS: dict[str, ModelConfig] = {
+    "cpu": ModelConfig(),
+    "paper": ModelConfig(
+        preset="paper", width=320, height=240, crop_top=0.0, crop_bottom=0.0,
+        layers=((64, 3, 16, 6), (64, 2, 5, 2), (64, 2, 5, 1), (64, 2, 5, 1)),
+        convlstm_channels=64),
+}
+
+# Ablation name -> the switch it turns off (the paper's three ablation rows).
+ABLATIONS: dict[str, dict[str, bool]] = {
+    "no_residual": {"residual": False},
+    "no_feedback": {"feedback": False},
+    "no_convlstm": {"convlstm": False},
+}
+
+
+def preset(name: str, *, ablation: str | None = None, **overrides: Any) -> ModelConfig:
+    """The named preset, optionally with one ablation switched off and fields overridden."""
+    if name not in PRESETS:
+        raise ModelError(f"unknown model preset {name!r} (known: {', '.join(PRESETS)})")
+    changes: dict[str, Any] = dict(overrides)
+    if ablation is not None:
+        if ablation not in ABLATIONS:
+            raise ModelError(f"unknown ablation {ablation!r} (known: {', '.join(ABLATIONS)})")
+        changes.update(ABLATIONS[ablation])
+    return PRESETS[name].with_(**changes) if changes else PRESETS[name]

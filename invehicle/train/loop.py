@@ -1,0 +1,259 @@
+"""The training loop: the paper's recipe, validation on held-out time chunks, resumable.
+
+Recipe: Adam (lr 1e-4 by default, halved when the validation metric plateaus), weight decay 5e-5,
+4 clips x 15 frames per batch, gradients clipped by global norm, J = 10 * steer + speed + torque
+over two unrolls (see objective.py). After every epoch the model is evaluated over the whole
+validation sequences exactly as ``invehicle eval`` would (streamed, test-time feedback mode);
+``best.pt`` keeps the best angle RMSE, ``last.pt`` everything needed to resume (optimizer,
+scheduler, epoch, RNG). Batches depend only on (seed, epoch) and the torch RNG is restored, so a
+run resumed from ``last.pt`` continues exactly where the interrupted one would have.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..data.clips import Sequence, mirrored
+from ..errors import ModelError
+from ..model.checkpoint import load_checkpoint, save_checkpoint
+from ..model.norm import Normaliser
+from .ddp import DDPContext, all_reduce_sum, wrap
+from .evaluate import ModelUnderTest, predict_sequence, rmse
+from .tasks import make_task
+
+__all__ = ["TrainConfig", "Trainer", "LOG_COLUMNS"]
+
+log = logging.getLogger(__name__)
+LOG_COLUMNS = ["epoch", "steps", "lr", "phase", "train_loss", "train_steer", "train_speed",
+               "train_torque", "val_loss", "val_rmse", "val_rmse_speed", "val_rmse_torque",
+               "best", "seconds"]
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings (defaults: the paper's recipe; see docs/model.md)."""
+
+    epochs: int = 30
+    lr: float = 1e-4
+    weight_decay: float = 5e-5
+    batch: int = 4                 # clips per batch (Deep Steering)
+    frame_batch: int = 32          # frames per batch (PilotNet)
+    clip_grad: float = 15.0        # global-norm gradient clipping
+    plateau_patience: int = 2      # epochs without improvement before the lr is halved
+    run_windows: int = 16          # consecutive clips sharing carried state (truncated BPTT)
+    aux_weight: float = 0.1        # weight of the unroll not used at test time
+    mirror: str = "none"           # none | mix | phases (original -> mirrored -> original)
+    mirror_phases: tuple[int, int, int] = (0, 0, 0)
+    seed: int = 0
+    max_batches: int = 0           # cap per epoch, 0 = no cap (smoke tests)
+
+    def __post_init__(self) -> None:
+        self.mirror_phases = tuple(int(v) for v in self.mirror_phases)  # type: ignore[assignment]
+        if self.mirror not in ("none", "mix", "phases"):
+            raise ModelError(f"train: mirror must be none, mix or phases, got {self.mirror!r}")
+        if self.mirror == "phases":
+            self.epochs = sum(self.mirror_phases)
+        if self.epochs < 1 or self.lr <= 0 or self.batch < 1 or self.clip_grad <= 0:
+            raise ModelError("train: epochs, lr, batch and clip_grad must be positive")
+
+
+@dataclass
+class _Progress:
+    epoch: int = 0
+    step: int = 0
+    best: float = math.inf
+    best_epoch: int = -1
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+class Trainer:
+    """Train ``model`` on ``train`` sequences, validating on ``val``; files go to ``out``."""
+
+    def __init__(self, model: torch.nn.Module, norm: Normaliser, train: list[Sequence],
+                 val: list[Sequence], cfg: TrainConfig, out: str | Path, *,
+                 ddp: DDPContext | None = None, provenance: dict[str, Any] | None = None) -> None:
+        self.model, self.norm, self.cfg, self.ddp = model, norm, cfg, ddp
+        self.train_seqs, self.val_seqs = train, val
+        self.out = Path(out)
+        self.provenance = dict(provenance or {})
+        if hasattr(model, "feedback_mask"):
+            model.feedback_mask.copy_(norm.tensors()[2])
+        self.task = make_task(model, norm, batch=cfg.batch, frame_batch=cfg.frame_batch,
+                              run_windows=cfg.run_windows, aux_weight=cfg.aux_weight,
+                              rank=ddp.rank if ddp else 0, world=ddp.world if ddp else 1)
+        self.module = wrap(self.task.module, ddp)
+        self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
+            self.opt, mode="min", factor=0.5, patience=cfg.plateau_patience)
+        self.progress = _Progress()
+        self._mirrored: list[Sequence] | None = None
+        self.main = not ddp or ddp.is_main
+
+    # ------------------------------------------------------------------ resume
+    def resume(self, path: str | Path) -> None:
+        """Continue from ``path`` (a last.pt): weights, optimizer, scheduler, epoch, RNG."""
+        ckpt = load_checkpoint(path)
+        if ckpt.train_state is None:
+            raise ModelError(f"{path}: no training state to resume from (a released model?)")
+        if ckpt.kind != self.model.kind or ckpt.config != self.model.config:
+            raise ModelError(f"{path}: its model config differs from this run's")
+        self.model.load_state_dict(ckpt.state_dict)
+        st = ckpt.train_state
+        self.opt.load_state_dict(st["optimizer"])
+        self.sched.load_state_dict(st["scheduler"])
+        torch.set_rng_state(st["torch_rng"])
+        self.progress = _Progress(int(st["epoch"]), int(st["step"]), float(st["best"]),
+                                  int(st["best_epoch"]), list(st.get("history", [])))
+        log.info("resumed %s at epoch %d, step %d", path, self.progress.epoch, self.progress.step)
+
+    # -------------------------------------------------------------------- data
+    def epoch_data(self, epoch: int) -> tuple[list[Sequence], str]:
+        cfg = self.cfg
+        if cfg.mirror == "none":
+            return self.train_seqs, "original"
+        if self._mirrored is None:
+            self._mirrored = [mirrored(s) for s in self.train_seqs]
+        if cfg.mirror == "mix":
+            return self.train_seqs + self._mirrored, "mix"
+        a, b, _c = cfg.mirror_phases
+        if a <= epoch < a + b:
+            return self._mirrored, "mirrored"
+        return self.train_seqs, "original"
+
+    # -------------------------------------------------------------------- loop
+    def run(self) -> dict[str, Any]:
+        """Train the remaining epochs; returns the best validation metrics."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        writer = _tensorboard(self.out) if self.main else None
+        while self.progress.epoch < self.cfg.epochs:
+            row = self._epoch(self.progress.epoch, writer)
+            self.progress.history.append(row)
+            if self.main:
+                _append_csv(self.out / "log.csv", row)
+                self._save(row)
+            self.progress.epoch += 1
+        if writer is not None:
+            writer.close()
+        return {"best_val_rmse": self.progress.best, "best_epoch": self.progress.best_epoch,
+                "epochs": self.progress.epoch, "steps": self.progress.step}
+
+    def _epoch(self, epoch: int, writer) -> dict[str, Any]:
+        seqs, phase = self.epoch_data(epoch)
+        rng = np.random.default_rng([self.cfg.seed, epoch])
+        total = self.task.count(seqs)
+        if self.cfg.max_batches:
+            total = min(total, self.cfg.max_batches)
+        start, sums, n = time.monotonic(), {}, 0
+        self.model.train()
+        bar = tqdm(total=total, desc=f"epoch {epoch + 1}/{self.cfg.epochs} ({phase})",
+                   unit="batch", leave=False, disable=None if self.main else True)
+        for batch in self.task.batches(seqs, rng):
+            if self.cfg.max_batches and n >= self.cfg.max_batches:
+                break
+            loss, parts = self.task.loss(self.module, batch)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip_grad)
+            self.opt.step()
+            self.progress.step += 1
+            n += 1
+            parts = {"loss": float(loss.detach()), **parts}
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if self.main:
+                _append_csv(self.out / "steps.csv", {"epoch": epoch + 1,
+                                                     "step": self.progress.step, **parts})
+            bar.update(1)
+            bar.set_postfix(loss=f"{parts['loss']:.3f}")
+        bar.close()
+        keys = sorted(sums)
+        reduced = all_reduce_sum([sums[k] for k in keys] + [float(n)], self.ddp)
+        means = {k: v / max(reduced[-1], 1.0) for k, v in zip(keys, reduced[:-1], strict=True)}
+        return self._finish_epoch(epoch, phase, means, n, time.monotonic() - start, writer)
+
+    def _finish_epoch(self, epoch: int, phase: str, means: dict[str, float], n: int,
+                      seconds: float, writer) -> dict[str, Any]:
+        val = self.validate()
+        metric = val["val_rmse"] if val["val_rmse"] is not None else means.get("loss", math.inf)
+        self.sched.step(metric)
+        improved = metric < self.progress.best
+        if improved:
+            self.progress.best, self.progress.best_epoch = metric, epoch + 1
+        row = {"epoch": epoch + 1, "steps": n, "lr": self.opt.param_groups[0]["lr"],
+               "phase": phase, "train_loss": means.get("loss"),
+               "train_steer": means.get("steer"), "train_speed": means.get("speed"),
+               "train_torque": means.get("torque"), **val, "best": improved,
+               "seconds": round(seconds, 1)}
+        log.info("epoch %d: train %.4f val rmse %s%s", epoch + 1, means.get("loss", math.nan),
+                 val["val_rmse"], " (best)" if improved else "")
+        if writer is not None:
+            for k in ("train_loss", "val_loss", "val_rmse"):
+                if row[k] is not None:
+                    writer.add_scalar(k, row[k], epoch + 1)
+        return row
+
+    def validate(self) -> dict[str, float | None]:
+        """Angle RMSE (rad) and J over the validation sequences, test-time feedback mode."""
+        if not self.val_seqs:
+            return {"val_loss": None, "val_rmse": None, "val_rmse_speed": None,
+                    "val_rmse_torque": None}
+        mode = getattr(self.model.config, "feedback_mode", "none")
+        mut = ModelUnderTest("model", self.model, self.norm, mode)
+        preds = np.concatenate([predict_sequence(mut, s) for s in self.val_seqs])
+        truth = np.concatenate([s.labels for s in self.val_seqs])
+        ok = np.ones(len(truth), bool)
+        cols = [rmse(preds[:, j], truth[:, j], ok) for j in range(3)]
+        std = np.asarray(self.norm.std)
+        j = sum(w * (c / s) ** 2 for w, c, s in zip((1.0, 1.0, 10.0), cols, std, strict=True)
+                if c is not None)
+        self.model.train()
+        return {"val_loss": float(j), "val_rmse": cols[2], "val_rmse_speed": cols[0],
+                "val_rmse_torque": cols[1]}
+
+    def _save(self, row: dict[str, Any]) -> None:
+        p = self.progress
+        prov = {**self.provenance, "epoch": p.epoch + 1, "step": p.step}
+        metrics = {k: row[k] for k in ("val_rmse", "val_rmse_speed", "val_rmse_torque",
+                                       "val_loss")}
+        state = {"epoch": p.epoch + 1, "step": p.step, "best": p.best,
+                 "best_epoch": p.best_epoch, "optimizer": self.opt.state_dict(),
+                 "scheduler": self.sched.state_dict(), "torch_rng": torch.get_rng_state(),
+                 "history": p.history, "train_config": _plain(asdict(self.cfg))}
+        save_checkpoint(self.out / "last.pt", self.model, self.norm, provenance=prov,
+                        metrics=metrics, train_state=state)
+        if row["best"] or not (self.out / "best.pt").exists():
+            save_checkpoint(self.out / "best.pt", self.model, self.norm, provenance=prov,
+                            metrics=metrics)
+
+
+def _plain(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+def _append_csv(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow({k: ("" if v is None else v) for k, v in row.items()})
+
+
+def _tensorboard(out: Path):
+    """A SummaryWriter when the optional tensorboard package is installed, else None."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        log.debug("tensorboard is not installed; logging to CSV only")
+        return None
+    return SummaryWriter(str(out / "tb"))

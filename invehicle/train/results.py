@@ -1,0 +1,259 @@
+"""The one command behind docs/results.md: train every model, evaluate on held-out data.
+
+    nice python -m invehicle.train.results hmb3 [--release]
+    nice python -m invehicle.train.results sim --train 'drive:runs/sim/train_*' \\
+        --test drive:runs/sim/test [--release]
+
+``hmb3``: train on the first 55% of ../shared/data/udacity-hmb3 and validate on the rest (the
+best epoch is kept on the validation part, as in the paper's recipe; the last-epoch RMSE is
+shown too, so the effect of that choice is visible). Autoregressive feedback only.
+``sim``: train on synthetic drives (measured feedback, validation on held-out time chunks of the
+training drives) and test on a drive generated with a different seed; Hold is then a fair
+baseline (the model gets the same previous measured angle).
+
+Each run trains PilotNet, Deep Steering and its three ablations with one recipe per kind,
+evaluates all of them plus Zero/Mean/Hold on the same frames, writes its section of
+docs/results.md (machine, date, command) and a figure; ``--release`` copies the best checkpoints
+to models/ and writes their model cards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as _dt
+import logging
+import shlex
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..model.checkpoint import load_model
+from ..paths import models_dir, project_root, shared_data_dir
+from .cards import write_card
+from .evaluate import EvalRow, ModelUnderTest, evaluate
+from .loop import TrainConfig
+from .report import plot_angle_curve, rows_to_markdown
+from .session import TrainRequest, cached_data, load_split, train
+from .summary import machine
+
+__all__ = ["Entry", "HMB3_ENTRIES", "run_suite", "main"]
+
+log = logging.getLogger(__name__)
+
+DS_RECIPE = TrainConfig(epochs=40, lr=3e-4, mirror="mix")
+PILOTNET_RECIPE = TrainConfig(epochs=30, lr=3e-4, frame_batch=32)
+
+
+@dataclass
+class Entry:
+    """One trained row of the table."""
+
+    name: str
+    model: str = "deep_steering"
+    ablation: str | None = None
+    recipe: TrainConfig = field(default_factory=lambda: DS_RECIPE)
+    release: str | None = None   # file name in models/ when --release
+
+
+HMB3_NOTES = [
+    "Validation part = the last 45% of the shared frames (1,769 frames, 88 s), never trained "
+    "on; the best epoch of each model was chosen on it (the paper's recipe), the last-epoch "
+    "column shows the same model without that choice. Deep Steering runs autoregressively: it "
+    "never sees a true angle. Hold uses the previous TRUE angle, an oracle no camera-only "
+    "model has.",
+]
+SIM_NOTES = [
+    "Models get the previous measured (speed, torque, angle) from the drive's can.log, as in "
+    "the car; Hold is the previous measured angle, the same information.",
+]
+
+HMB3_ENTRIES = [
+    Entry("PilotNet", "pilotnet", recipe=PILOTNET_RECIPE, release="pilotnet_hmb3.pt"),
+    Entry("deep_steering", release="deep_steering_hmb3.pt"),
+    Entry("deep_steering no_residual", ablation="no_residual"),
+    Entry("deep_steering no_feedback", ablation="no_feedback"),
+    Entry("deep_steering no_convlstm", ablation="no_convlstm"),
+]
+
+
+SIM_ENTRIES = [
+    Entry("PilotNet", "pilotnet", recipe=PILOTNET_RECIPE),
+    Entry("deep_steering", release="deep_steering_sim.pt"),
+    Entry("deep_steering no_residual", ablation="no_residual"),
+    Entry("deep_steering no_feedback", ablation="no_feedback"),
+    Entry("deep_steering no_convlstm", ablation="no_convlstm"),
+]
+
+
+@dataclass
+class Trained:
+    entry: Entry
+    ckpt: Path
+    summary: dict[str, Any]
+    seconds: float
+    params: int
+
+
+def _train_all(entries: list[Entry], base: TrainRequest, out: Path, epochs: int | None
+               ) -> list[Trained]:
+    done = []
+    for e in entries:
+        recipe = replace(e.recipe, epochs=epochs) if epochs else e.recipe
+        req = replace(base, model=e.model, ablation=e.ablation, recipe=recipe,
+                      out=out / e.name.replace(" ", "_"))
+        shutil.rmtree(req.out, ignore_errors=True)
+        start = time.monotonic()
+        log.info("training %s", e.name)
+        summary = train(req)
+        model, _ = load_model(summary["best"])
+        done.append(Trained(e, Path(summary["best"]), summary, time.monotonic() - start,
+                            sum(p.numel() for p in model.parameters())))
+    return done
+
+
+def _evaluate(trained: list[Trained], data: list[str], base: TrainRequest, hold_oracle: bool
+              ) -> tuple[list[EvalRow], dict[str, list[np.ndarray]], list]:
+    """All trained models + baselines on the held-out frames (each through its own preprocessing)."""
+    runs = []
+    for t in trained:
+        model, ckpt = load_model(t.ckpt)
+        mode = ckpt.feedback_mode if ckpt.kind != "pilotnet" else "none"
+        if data:  # a separate test set
+            seqs = cached_data(data, _pre(model))
+        else:     # the validation part of the training data's split
+            seqs = load_split(replace(base, model=t.entry.model), model)[1]
+        runs.append((ModelUnderTest(t.entry.name, model, ckpt.norm, mode), seqs))
+    train_mean = runs[0][0].norm.mean
+    rows, preds = evaluate(runs, train_mean, hold_oracle)
+    order = ["Zero", "Mean"] + [m.name for m, _ in runs] + ["Hold"]
+    by_name = {r.name: r for r in rows}
+    return [by_name[n] for n in order], preds, runs[0][1]
+
+
+def _pre(model):
+    from ..model.streaming import preprocess_of
+    return preprocess_of(model)
+
+
+def _section(title: str, rows: list[EvalRow], trained: list[Trained], command: str,
+             notes: list[str], figure: str) -> str:
+    extra = {t.entry.name: {
+        "params": f"{t.params / 1e6:.2f}M",
+        "last-epoch RMSE": _last_rmse(t),
+        "best epoch": f"{t.summary['best_epoch']}/{t.summary['epochs']}",
+        "train time": f"{t.seconds / 60:.1f} min"} for t in trained}
+    lines = [f"## {title}", "",
+             f"Made {_dt.date.today().isoformat()} on {machine()} (no GPU), under nice, by:", "",
+             "```sh", command, "```", "", rows_to_markdown(rows, extra), *notes, "",
+             f"![angle curve]({figure})", ""]
+    return "\n".join(lines)
+
+
+def _last_rmse(t: Trained) -> str:
+    with (t.ckpt.parent / "log.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return f"{float(rows[-1]['val_rmse']):.4f}" if rows and rows[-1]["val_rmse"] else "-"
+
+
+def write_section(doc: Path, key: str, text: str) -> None:
+    """Replace (or append) the ``key`` section of docs/results.md, keeping the others."""
+    begin, end = f"<!-- results:{key} -->", f"<!-- /results:{key} -->"
+    old = doc.read_text() if doc.is_file() else \
+        "# Results\n\nGenerated by `python -m invehicle.train.results`; do not edit by hand.\n"
+    block = f"{begin}\n{text}\n{end}"
+    if begin in old and end in old:
+        head, rest = old.split(begin, 1)
+        new = head + block + rest.split(end, 1)[1]
+    else:
+        new = old.rstrip() + "\n\n" + block + "\n"
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text(new)
+
+
+def _figure(path: Path, preds: dict[str, list[np.ndarray]], seqs, names: list[str],
+            title: str) -> Path:
+    truth = np.concatenate([s.labels[:, 2] for s in seqs])
+    t0 = seqs[0].times_ns[0]
+    t_s = np.concatenate([(s.times_ns - t0) / 1e9 for s in seqs])
+    shown = {n: np.concatenate(preds[n])[:, 2] for n in names}
+    return plot_angle_curve(path, t_s, truth, shown, title)
+
+
+def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], test: list[str],
+              out: Path, doc: Path, command: str, notes: list[str], release: bool,
+              epochs: int | None = None) -> list[EvalRow]:
+    """Train ``entries``, evaluate them (on ``test`` or the split's validation part), document."""
+    trained = _train_all(entries, base, out, epochs)
+    hold_oracle = base.feedback != "measured"
+    rows, preds, seqs = _evaluate(trained, test, base, hold_oracle)
+    fig = doc.parent / f"results_{key}.png"
+    shown = [t.entry.name for t in trained if t.entry.ablation is None]
+    _figure(fig, preds, seqs, shown, f"{title}: held-out frames")
+    write_section(doc, key, _section(title, rows, trained, command, notes, fig.name))
+    if release:
+        by_name = {r.name: r for r in rows}
+        for t in trained:
+            if t.entry.release:
+                dest = models_dir() / t.entry.release
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(t.ckpt, dest)
+                write_card(dest, t, by_name, rows, command, title)
+    return rows
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m invehicle.train.results",
+                                description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="suite", required=True)
+    h = sub.add_parser("hmb3", help="HMB_3: first 55%% train, the rest validation")
+    h.add_argument("--data", type=Path, default=shared_data_dir() / "udacity-hmb3")
+    s = sub.add_parser("sim", help="synthetic drives: train drives vs a held-out drive")
+    s.add_argument("--train", action="append", required=True, metavar="SPEC")
+    s.add_argument("--test", action="append", required=True, metavar="SPEC")
+    for q in (h, s):
+        q.add_argument("--out", type=Path, help="run folder (default runs/results/SUITE)")
+        q.add_argument("--doc", type=Path, default=project_root() / "docs" / "results.md")
+        q.add_argument("--epochs", type=int, help="override every recipe's epochs (smoke runs)")
+        q.add_argument("--only", action="append", help="train only these entries (by name)")
+        q.add_argument("--release", action="store_true",
+                       help="copy the released checkpoints to models/ with model cards")
+        q.add_argument("--threads", type=int, default=None)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    command = "nice python -m invehicle.train.results " + shlex.join(
+        sys.argv[1:] if argv is None else argv)
+    out = args.out or project_root() / "runs" / "results" / args.suite
+    if args.suite == "hmb3":
+        entries, key, title = HMB3_ENTRIES, "hmb3", "HMB_3 (real frames), validation part"
+        base = TrainRequest(data=[f"udacity:{args.data}"], out=out, val_fraction=0.45)
+        test: list[str] = []
+        notes = HMB3_NOTES
+    else:
+        entries, key, title = SIM_ENTRIES, "sim", "Synthetic drives, held-out drive"
+        base = TrainRequest(data=args.train, out=out, feedback="measured", val_fraction=0.1,
+                            val_chunks=4)
+        test = args.test
+        notes = SIM_NOTES
+    if args.only:
+        entries = [e for e in entries if e.name in args.only]
+    rows = run_suite(key, title, base, entries, test, out, args.doc, command, notes,
+                     args.release, args.epochs)
+    sys.stdout.write(rows_to_markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

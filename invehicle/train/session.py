@@ -1,0 +1,120 @@
+"""One training run from a declarative request: data, split, reductions, model, recipe.
+
+Shared by ``invehicle train`` and the results command, so the table in docs/results.md is made
+by exactly the code path a user runs.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..data.clips import Sequence, load_data, salient_only, split_sequences, temporal_subsample
+from ..errors import DataError
+from ..model.checkpoint import load_checkpoint, provenance
+from ..model.config import preset
+from ..model.deep_steering import DeepSteering
+from ..model.norm import Normaliser
+from ..model.pilotnet import PilotNet, PilotNetConfig
+from ..model.preprocess import Preprocess
+from ..model.streaming import preprocess_of
+from .ddp import DDPContext
+from .loop import TrainConfig, Trainer
+
+__all__ = ["TrainRequest", "build_model", "load_split", "train", "cached_data"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainRequest:
+    data: list[str]
+    out: Path
+    model: str = "deep_steering"              # deep_steering | pilotnet
+    preset: str = "cpu"
+    ablation: str | None = None
+    feedback: str = "autoregressive"
+    overrides: dict[str, Any] = field(default_factory=dict)   # ModelConfig fields
+    val_fraction: float = 0.05
+    val_chunks: int = 1
+    val_data: list[str] = field(default_factory=list)
+    temporal_subsample: int = 1
+    salient_deg: float | None = None
+    salient_neighbours: int = 10
+    recipe: TrainConfig = field(default_factory=TrainConfig)
+    resume: Path | None = None
+
+
+def build_model(req: TrainRequest) -> torch.nn.Module:
+    if req.resume is not None:  # the run's model is whatever the checkpoint holds
+        ckpt = load_checkpoint(req.resume)
+        cls = DeepSteering if ckpt.kind == "deep_steering" else PilotNet
+        return cls(ckpt.config)
+    if req.model == "pilotnet":
+        return PilotNet(PilotNetConfig(**{k: v for k, v in req.overrides.items()
+                                          if k in ("crop_top", "crop_bottom", "dropout")}))
+    if req.model != "deep_steering":
+        raise DataError(f"train: unknown model {req.model!r} (deep_steering, pilotnet)")
+    return DeepSteering(preset(req.preset, ablation=req.ablation, feedback_mode=req.feedback,
+                               **req.overrides))
+
+
+@functools.lru_cache(maxsize=8)
+def _cached(spec: str, pre: Preprocess) -> tuple[Sequence, ...]:
+    return tuple(load_data(spec, pre))
+
+
+def cached_data(specs: list[str], pre: Preprocess) -> list[Sequence]:
+    """Sequences of every spec (decoded once per process and preprocessing)."""
+    return [s for spec in specs for s in _cached(spec, pre)]
+
+
+def load_split(req: TrainRequest, model: torch.nn.Module
+               ) -> tuple[list[Sequence], list[Sequence]]:
+    """(train, val) sequences: a time split of ``data`` or separate ``val_data``."""
+    pre = preprocess_of(model)
+    seqs = cached_data(req.data, pre)
+    if req.val_data:
+        train, val = seqs, cached_data(req.val_data, pre)
+    else:
+        train, val = split_sequences(seqs, req.val_fraction, req.val_chunks)
+    receptive = model.config.receptive_frames
+    if req.temporal_subsample > 1:
+        train = temporal_subsample(train, req.temporal_subsample)
+    if req.salient_deg is not None:
+        train = salient_only(train, math.radians(req.salient_deg), req.salient_neighbours,
+                             model.config.clip_frames if receptive > 1 else 1)
+    if not train or sum(len(s) for s in train) < getattr(model.config, "clip_frames", 1):
+        raise DataError("train: not enough training frames after the split and reductions")
+    return train, val
+
+
+def train(req: TrainRequest, ddp: DDPContext | None = None) -> dict[str, Any]:
+    """Run (or resume) one training; returns the summary and where the checkpoints are."""
+    torch.manual_seed(req.recipe.seed)
+    model = build_model(req)
+    train_seqs, val_seqs = load_split(req, model)
+    norm = Normaliser.from_labels(np.concatenate([s.labels for s in train_seqs]))
+    if req.resume is not None:
+        norm = load_checkpoint(req.resume).norm
+    frames = sum(len(s) for s in train_seqs)
+    log.info("train: %d frames in %d sequences, validate on %d frames", frames,
+             len(train_seqs), sum(len(s) for s in val_seqs))
+    prov = provenance(data=",".join(req.data), val=",".join(req.val_data) or
+                      f"last {req.val_fraction:g} of {req.val_chunks} chunk(s)",
+                      train_frames=frames, seed=req.recipe.seed)
+    trainer = Trainer(model, norm, train_seqs, val_seqs, req.recipe, req.out, ddp=ddp,
+                      provenance=prov)
+    if req.resume is not None:
+        trainer.resume(req.resume)
+    summary = trainer.run()
+    summary.update(best=str(req.out / "best.pt"), last=str(req.out / "last.pt"),
+                   train_frames=frames, val_frames=sum(len(s) for s in val_seqs))
+    return summary

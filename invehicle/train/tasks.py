@@ -1,0 +1,108 @@
+"""How each kind of model is fed during training: clip streams (Deep Steering), frames (PilotNet).
+
+A task turns training sequences into batches for one epoch and one batch into a loss. Batches
+are drawn from an epoch-seeded generator that every DDP rank builds identically; each rank then
+takes its own slice, so ranks never see the same clip in an epoch and need no data exchange.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from ..data.clips import Sequence, clip_streams
+from ..model.deep_steering import DeepSteering
+from ..model.norm import Normaliser
+from ..model.preprocess import to_tensor
+from .objective import FrameLoss, TwoUnroll, UnrollStates
+
+__all__ = ["ClipTask", "FrameTask", "make_task"]
+
+
+@dataclass
+class _Shard:
+    rank: int = 0
+    world: int = 1
+
+
+class ClipTask:
+    """Truncated BPTT over parallel streams of consecutive 15-frame clips, two unrolls."""
+
+    def __init__(self, model: DeepSteering, norm: Normaliser, batch: int, run_windows: int,
+                 aux_weight: float, shard: _Shard) -> None:
+        self.model, self.norm, self.batch, self.shard = model, norm, batch, shard
+        self.run_windows = run_windows
+        self.module: nn.Module = TwoUnroll(model, aux_weight)
+        self.states: UnrollStates | None = None
+
+    def batches(self, seqs: list[Sequence], rng: np.random.Generator) -> Iterator[Any]:
+        cfg = self.model.config
+        self.states = None
+        lo = self.shard.rank * self.batch
+        for b in clip_streams(seqs, cfg.clip_frames, cfg.receptive_frames,
+                              self.batch * self.shard.world, self.run_windows, rng):
+            yield (b.frames[lo:lo + self.batch], b.labels[lo:lo + self.batch],
+                   b.reset[lo:lo + self.batch])
+
+    def count(self, seqs: list[Sequence]) -> int:
+        """Batches per epoch (about: the start offsets are random)."""
+        cfg = self.model.config
+        stride = cfg.predicted_per_clip
+        clips = sum(max(0, (len(s) - cfg.clip_frames) // stride + 1) for s in seqs)
+        return clips // (self.batch * self.shard.world)
+
+    def loss(self, module: nn.Module, batch: Any) -> tuple[Tensor, dict[str, float]]:
+        frames, labels, reset = batch
+        clip = to_tensor(frames).permute(0, 2, 1, 3, 4)  # [B, 3, T, H, W]
+        target = torch.as_tensor(self.norm.standardise(labels))
+        if self.states is None:
+            s = self.model.initial_state(clip.shape[0])
+            self.states = UnrollStates(s, s)
+        states = self.states.reset(torch.as_tensor(reset))
+        loss, parts, new_states = module(clip, target, states)
+        self.states = new_states.detach()
+        main = parts["ar" if self.model.config.feedback_mode == "autoregressive" else "gt"]
+        return loss, {"speed": float(main[0]), "torque": float(main[1]),
+                      "steer": float(main[2])}
+
+
+class FrameTask:
+    """Single frames shuffled within the training sequences (never across the split)."""
+
+    def __init__(self, model: nn.Module, norm: Normaliser, batch: int, shard: _Shard) -> None:
+        self.model, self.norm, self.batch, self.shard = model, norm, batch, shard
+        self.module: nn.Module = FrameLoss(model)
+
+    def batches(self, seqs: list[Sequence], rng: np.random.Generator) -> Iterator[Any]:
+        index = np.array([(i, j) for i, s in enumerate(seqs) for j in range(len(s))
+                          if np.isfinite(s.labels[j, 2])])
+        order = rng.permutation(len(index))
+        step = self.batch * self.shard.world
+        for a in range(0, len(order) - step + 1, step):
+            pick = index[order[a:a + step]][self.shard.rank::self.shard.world]
+            frames = np.stack([seqs[i].frames[j] for i, j in pick])
+            angle = np.array([seqs[i].labels[j, 2] for i, j in pick])
+            yield frames, angle
+
+    def count(self, seqs: list[Sequence]) -> int:
+        return sum(len(s) for s in seqs) // (self.batch * self.shard.world)
+
+    def loss(self, module: nn.Module, batch: Any) -> tuple[Tensor, dict[str, float]]:
+        frames, angle = batch
+        target = torch.as_tensor((angle - self.norm.mean[2]) / self.norm.std[2],
+                                 dtype=torch.float32)
+        loss, err = module(to_tensor(frames), target)
+        return loss, {"steer": float(err)}
+
+
+def make_task(model: nn.Module, norm: Normaliser, *, batch: int, frame_batch: int,
+              run_windows: int, aux_weight: float, rank: int = 0, world: int = 1):
+    shard = _Shard(rank, world)
+    if isinstance(model, DeepSteering):
+        return ClipTask(model, norm, batch, run_windows, aux_weight, shard)
+    return FrameTask(model, norm, frame_batch, shard)
