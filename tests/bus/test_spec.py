@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+import logging
 import socket
 
 import can
@@ -141,11 +143,14 @@ def test_missing_socketcan_is_one_line_telling_how_to_create_vcan0():
 @pytest.mark.parametrize("spec", ["udp_multicast:not_an_address",
                                   "udp_multicast:10.0.0.1",  # not a multicast group
                                   "udp_multicast:239.1.1.1,port=99999"])
-def test_a_bus_python_can_cannot_open_is_one_line_bus_error(spec):
+def test_a_bus_python_can_cannot_open_is_one_line_bus_error(spec, caplog):
     with pytest.raises(BusError) as err:
         open_bus(spec)
     assert str(err.value).startswith(f"{spec}: cannot open bus: ")
     assert "\n" not in str(err.value)
+    del err
+    with caplog.at_level(logging.WARNING, logger="can.bus"):
+        gc.collect()  # python-can's half-built bus warns from __del__; keep that here
 
 
 def test_config_without_any_configuration_explains_what_to_set(monkeypatch, tmp_path):
