@@ -12,6 +12,7 @@ import difflib
 import sys
 import time
 
+from ..errors import ConfigError
 from ._common import add_bus_option, add_vehicle_option, positive_float, summary_line
 
 NAME = "dump"
@@ -56,7 +57,6 @@ def _hex_id(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import ConfigError
     from ..vehicle.profile import load_profile
     from ..vehicle.stream import StateStream
 
@@ -97,15 +97,14 @@ def _summarised(printer, stream, body) -> None:
               file=sys.stderr)
 
 
-def _filter(codec, ids: list[int], names: list[str]):
-    """A predicate on frame IDs, or None when every frame is shown."""
+def _filter(codec, ids: list[int], names: list[str]) -> set[int] | None:
+    """The frame IDs to show (from --id and --message), or None to show every frame."""
     if not ids and not names:
         return None
     wanted = set(ids)
     for name in names:
         spec = codec.by_name.get(name)
         if spec is None:
-            from ..errors import ConfigError
             close = difflib.get_close_matches(name, list(codec.by_name), n=3)
             hint = f" (did you mean {', '.join(close)}?)" if close else ""
             raise ConfigError(f"--message {name!r} is not in the profile's DBC{hint}")
