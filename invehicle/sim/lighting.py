@@ -157,7 +157,7 @@ class LightSchedule:
             t += float(rng.uniform(60.0, 180.0))
 
     def at(self, t: float) -> Light:
-        """The light ``t`` seconds into the drive, quantised to 1/32 of a keyframe interval."""
+        """The light ``t`` seconds into the drive, quantised to 1/16 of a keyframe interval."""
         i = int(np.searchsorted(self.times, t, side="right")) - 1
         i = min(max(i, 0), len(self.times) - 2) if len(self.times) > 1 else 0
         if len(self.times) == 1:
@@ -165,7 +165,7 @@ class LightSchedule:
         else:
             span = self.times[i + 1] - self.times[i]
             w = min(max((t - self.times[i]) / span, 0.0), 1.0)
-            w = round(w * 32) / 32  # light changes in small steps: caches stay warm
+            w = round(w * 16) / 16  # light changes in small steps: caches stay warm
             a, b = self.frames[i], self.frames[i + 1]
         mix = {k: a[k] + (b[k] - a[k]) * w for k in a}
         return Light(sun_elev=math.radians(mix["sun_elev"]), sun_az=mix["sun_az"],

@@ -91,8 +91,10 @@ class PinholeCamera:
                   zc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Camera coordinates (z > 0) -> float pixel coordinates, clamped far outside."""
         inv = 1.0 / np.maximum(zc, NEAR_M * 0.5)
-        u = np.clip(self.cx + self.fx * xc * inv, -_LIMIT, _LIMIT)
-        v = np.clip(self.cy + self.fy * yc * inv, -_LIMIT, _LIMIT)
+        # np.minimum/np.maximum rather than np.clip: several times less overhead on the small
+        # arrays this is mostly called with
+        u = np.minimum(np.maximum(self.cx + self.fx * xc * inv, -_LIMIT), _LIMIT)
+        v = np.minimum(np.maximum(self.cy + self.fy * yc * inv, -_LIMIT), _LIMIT)
         return u, v
 
     def fixed(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:

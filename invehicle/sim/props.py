@@ -117,52 +117,42 @@ class PropPainter:
 
     # --- poles and wires -------------------------------------------------------------------
     def _poles(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+        """Poles, cross-arms and three sagging wires to the next pole, projected together."""
         found = self._in_view(pose, "poles", s_cam, near=-60.0)
         if found is None:
             return
         p, idx, depth = found
-        for i, z in zip(idx, depth, strict=True):
-            out.append((float(z), self._pole_fn(pose, p, int(i), float(z), light, haze_m)))
-
-    def _pole_fn(self, pose, p, i: int, z: float, light: Light, haze_m: float):
-        cam, road = self.cam, self.scene.road
-        haze = 1.0 - math.exp(-z / haze_m)
-        colour = lit((62, 78, 92), light.ambient * 0.8 + light.sun * 0.3, light, haze)
-        wire_c = lit((40, 40, 40), light.ambient, light, haze * 0.7)
-        height = p["height"][i]
-        u, v, _ = self._column(pose, p["x"][i], p["y"][i], [0.0, height])
-        w = max(0.6, 0.26 * cam.fx / z)
-        s, d = p["s"][i], p["d"][i]
+        cam, road, n = self.cam, self.scene.road, len(idx)
+        height = p["height"][idx]
+        xc, yc, zc = cam.to_camera(pose, np.repeat(p["x"][idx], 2).reshape(n, 2),
+                                   np.repeat(p["y"][idx], 2).reshape(n, 2),
+                                   np.stack([np.zeros(n), height], 1))
+        u, v = cam.to_pixels(xc, yc, zc)
         arm = np.array([-0.9, 0.0, 0.9])
-        ax, ay = road.to_world(np.full(3, s), d + arm)
-        wires = []
-        if i + 1 < len(p) and abs(p["d"][i + 1] - d) < 2.5 and 0 < p["s"][i + 1] - s < 80.0:
-            bx, by = road.to_world(np.full(3, p["s"][i + 1]), p["d"][i + 1] + arm)
-            tt = np.linspace(0.0, 1.0, 7)
-            hz = height - 0.5 - 0.9 * 4.0 * tt * (1.0 - tt)
-            for k in range(3):
-                wx = ax[k] + (bx[k] - ax[k]) * tt
-                wy = ay[k] + (by[k] - ay[k]) * tt
-                xc, yc, zc = cam.to_camera(pose, wx, wy, hz)
-                ok = zc > NEAR_M * 3
-                if ok.sum() >= 2:
-                    wu, wv = cam.to_pixels(xc[ok], yc[ok], zc[ok])
-                    wires.append(cam.fixed(wu, wv))
-        xc, yc, zc = cam.to_camera(pose, ax, ay, np.full(3, height - 0.5))
-        arm_px = None
-        if (zc > NEAR_M).all():
-            au, av = cam.to_pixels(xc, yc, zc)
-            arm_px = cam.fixed(au[[0, 2]], av[[0, 2]])
-
-        def draw(img: np.ndarray) -> None:
-            cv2.rectangle(img, _pt(u[0] - w / 2, v[0]), _pt(u[0] + w / 2, v[1]), colour, -1,
-                          cv2.LINE_8, _S)
-            if arm_px is not None:
-                cv2.line(img, tuple(arm_px[0]), tuple(arm_px[1]), colour,
-                         max(1, int(w * 0.6)), cv2.LINE_AA, _S)
-            if wires:
-                cv2.polylines(img, wires, False, wire_c, 1, cv2.LINE_AA, _S)
-        return draw
+        nxt = np.minimum(idx + 1, len(p) - 1)
+        ax, ay = road.to_world(np.repeat(p["s"][idx], 3).reshape(n, 3), p["d"][idx][:, None] + arm)
+        bx, by = road.to_world(np.repeat(p["s"][nxt], 3).reshape(n, 3), p["d"][nxt][:, None] + arm)
+        wired = (nxt > idx) & (np.abs(p["d"][nxt] - p["d"][idx]) < 2.5) & (
+            p["s"][nxt] - p["s"][idx] < 80.0)
+        tt = np.linspace(0.0, 1.0, 7)
+        wx = ax[:, :, None] + (bx - ax)[:, :, None] * tt
+        wy = ay[:, :, None] + (by - ay)[:, :, None] * tt
+        wz = (height - 0.5)[:, None, None] - 0.9 * 4.0 * tt * (1.0 - tt) + np.zeros((n, 3, 1))
+        wxc, wyc, wzc = cam.to_camera(pose, wx, wy, wz)
+        wu, wv = cam.to_pixels(wxc, wyc, wzc)
+        wpix = np.stack([np.rint(wu * _ONE), np.rint(wv * _ONE)], -1).astype(np.int32)
+        wok = wzc > NEAR_M * 3
+        haze = 1.0 - np.exp(-depth / haze_m)
+        colours = lit_many(np.tile([62.0, 78.0, 92.0], (n, 1)),
+                           light.ambient * 0.8 + light.sun * 0.3, light, haze)
+        wire_c = lit((40, 40, 40), light.ambient, light, 0.3)
+        for k in range(n):
+            wires = [wpix[k, j][wok[k, j]] for j in range(3)
+                     if wired[k] and wok[k, j].sum() >= 2]
+            arm_px = wpix[k, :, 0] if wok[k, :, 0].all() else None
+            w = max(0.6, 0.26 * cam.fx / depth[k])
+            out.append((float(depth[k]), _pole_draw(u[k], v[k], w, arm_px, wires, colours[k],
+                                                     wire_c)))
 
     # --- signs -----------------------------------------------------------------------------
     def _signs(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
@@ -289,6 +279,19 @@ class PropPainter:
             for k in np.nonzero(zc.min(axis=1) > 1.0)[0]:
                 cv2.line(img, _pt(u[k, 0], v[k, 0]), _pt(u[k, 1], v[k, 1]), post,
                          max(1, int(0.12 * self.cam.fx / zc[k, 0])), cv2.LINE_8, _S)
+
+
+def _pole_draw(u: np.ndarray, v: np.ndarray, w: float, arm_px, wires, colour, wire_c):
+    foot, top = _pt(u[0] - w / 2, v[0]), _pt(u[0] + w / 2, v[1])
+
+    def draw(img: np.ndarray) -> None:
+        cv2.rectangle(img, foot, top, colour, -1, cv2.LINE_8, _S)
+        if arm_px is not None:
+            cv2.line(img, tuple(int(c) for c in arm_px[0]), tuple(int(c) for c in arm_px[2]),
+                     colour, max(1, int(w * 0.6)), cv2.LINE_AA, _S)
+        if wires:
+            cv2.polylines(img, wires, False, wire_c, 1, cv2.LINE_AA, _S)
+    return draw
 
 
 def _tree_draw(u: np.ndarray, v: np.ndarray, rp: float, conifer: bool, scale: float,

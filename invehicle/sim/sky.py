@@ -28,6 +28,7 @@ class Panorama:
         self.cam = cam
         self.width = int(round(2.0 * math.pi * cam.fx))
         self.rows = cam.ground_row + 4  # a few rows below the horizon: hills sit on it
+        self.half = (max(2, self.rows // 2), max(2, self.width // 2))
         rng = np.random.default_rng([seed, 40])
         self._clouds = self._cloud_alpha(rng)
         self._hills = [self._hill_profile(rng, amp, rough) for amp, rough in
@@ -55,12 +56,12 @@ class Panorama:
         return u, v
 
     def _cloud_alpha(self, rng: np.random.Generator) -> np.ndarray:
-        """Cloud cover (0..0.85 opacity) that closes on itself at 360 degrees."""
+        """Cloud cover (0..0.85 opacity) at half resolution, closing on itself at 360 deg."""
         cover = rng.uniform(0.0, 0.8)
-        field = periodic_noise(rng, (self.rows, self.width), 1.6, aspect=0.35)
+        field = periodic_noise(rng, (self.half[0], self.half[1]), 1.6, aspect=0.35)
         field = 0.5 + 0.22 * field  # roughly 0..1
         alpha = np.clip((field - (1.0 - cover)) * 3.0, 0.0, 0.85)
-        rows = np.linspace(0.35, 1.0, self.rows)[:, None]  # thinner towards the horizon
+        rows = np.linspace(0.35, 1.0, self.half[0])[:, None]  # thinner towards the horizon
         return (alpha * rows).astype(np.float32)
 
     def _hill_profile(self, rng: np.random.Generator, amp: float, rough: float) -> np.ndarray:
@@ -75,14 +76,28 @@ class Panorama:
         return amp * prof
 
     def _build(self, light: Light) -> np.ndarray:
+        """Sky, clouds and sun glow at half resolution (all smooth), scaled up; then the sun
+        disc and the hills at full resolution, where their edges are."""
         cam = self.cam
-        sky = self._gradient(light)
-        cloud_col = np.array(lit((225, 225, 228), 0.45 + 0.6 * light.ground_level, light),
-                             dtype=np.float32)
-        alpha = self._clouds[..., None] * (1.0 - 0.5 * light.dusk)
-        sky = sky * (1.0 - alpha) + cloud_col[None, None, :] * alpha
-        sky = self._sun_glow(sky, light)
-        image = np.clip(sky, 0, 255).astype(np.uint8)
+        hr, hw = self.half
+        top, hor = light.sky_colours()
+        t = np.linspace(0.0, 1.0, hr, dtype=np.float32)[:, None] ** 1.6  # 0 top, 1 horizon
+        column = (top[None, :] * (1 - t) + hor[None, :] * t) * light.sky_level
+        sky = cv2.resize(column.astype(np.float32)[:, None, :], (hw, hr),
+                         interpolation=cv2.INTER_NEAREST)
+        cloud = np.array(lit((225, 225, 228), 0.45 + 0.6 * light.ground_level, light),
+                         dtype=np.float32)
+        alpha = self._clouds * (1.0 - 0.5 * light.dusk)
+        sky += (cloud[None, None, :] - sky) * alpha[..., None]
+        self._sun_glow(sky, light)
+        image = cv2.resize(np.clip(sky, 0, 255).astype(np.uint8), (self.width, self.rows),
+                           interpolation=cv2.INTER_LINEAR)
+        if light.sun_elev > -0.01 and light.sun > 0.3:
+            cu = int(round(-light.sun_az * cam.fx)) % self.width
+            cv_ = cam.horizon_v - cam.fy * math.tan(light.sun_elev)
+            for c in (cu, cu - self.width, cu + self.width):
+                cv2.circle(image, (c, int(round(cv_))), max(2, int(0.012 * cam.fx)),
+                           (250, 253, 255), -1, cv2.LINE_AA)
         far = lit((150, 130, 110), 0.35 + 0.5 * light.ground_level, light, haze=0.6)
         near = lit((70, 95, 70), 0.3 + 0.6 * light.ground_level, light, haze=0.35)
         for prof, colour in zip(self._hills, (far, near), strict=True):
@@ -93,32 +108,21 @@ class Panorama:
         pad = image[:, : cam.width]
         return np.ascontiguousarray(np.concatenate([image, pad], axis=1))
 
-    def _gradient(self, light: Light) -> np.ndarray:
-        top, hor = light.sky_colours()
-        level = light.sky_level
-        t = np.linspace(0.0, 1.0, self.rows)[:, None] ** 1.6  # 0 at top, 1 at the horizon
-        column = (top[None, :] * (1 - t) + hor[None, :] * t) * level
-        return np.broadcast_to(column[:, None, :], (self.rows, self.width, 3)).astype(np.float32)
-
-    def _sun_glow(self, sky: np.ndarray, light: Light) -> np.ndarray:
+    def _sun_glow(self, sky: np.ndarray, light: Light) -> None:
+        """Add the glow around the sun (or the afterglow at dusk) to the half-size sky."""
         cam = self.cam
-        cu = (-light.sun_az * cam.fx) % self.width
-        cv = cam.horizon_v - cam.fy * math.tan(max(light.sun_elev, -0.05))
-        half = int(0.9 * cam.fx)
-        cols = (np.arange(-half, half) + int(cu)) % self.width
+        hr, hw = self.half
+        fx = cam.fx / 2.0
+        cu = (-light.sun_az * fx) % hw
+        cv_ = (cam.horizon_v - cam.fy * math.tan(max(light.sun_elev, -0.05))) / 2.0
+        half = int(0.9 * fx)
+        cols = (np.arange(-half, half) + int(cu)) % hw
         du = np.arange(-half, half, dtype=np.float32)[None, :]
-        dv = (np.arange(self.rows, dtype=np.float32) - cv)[:, None]
-        r2 = (du * du + dv * dv) / (0.25 * cam.fx) ** 2
-        strength = 0.25 + 0.75 * light.sun
-        glow = np.exp(-r2)[..., None] * strength
-        colour = np.array([170, 225, 255.0]) if light.sun_elev > 0.2 else np.array(
-            [90, 170, 255.0])
-        sky = sky.copy()
-        sky[:, cols] += glow * colour * 0.9
-        if light.sun_elev > -0.01 and light.sun > 0.3:
-            disc = r2 < (0.012 * cam.fx / (0.25 * cam.fx)) ** 2 * 4
-            sky[:, cols] = np.where(disc[..., None], 255.0, sky[:, cols])
-        return sky
+        dv = (np.arange(hr, dtype=np.float32) - cv_)[:, None]
+        glow = np.exp(-(du * du + dv * dv) / (0.25 * fx) ** 2) * (0.25 + 0.75 * light.sun)
+        colour = np.array([170, 225, 255.0], np.float32) if light.sun_elev > 0.2 else np.array(
+            [90, 170, 255.0], np.float32)
+        sky[:, cols] += glow[..., None] * colour * 0.9
 
     def _fill_hill(self, image: np.ndarray, prof: np.ndarray, colour) -> None:
         cam = self.cam

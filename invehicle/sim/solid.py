@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from .lighting import Light, lit
-from .project import CameraPose, PinholeCamera
+from .project import NEAR_M, CameraPose, PinholeCamera
 
 __all__ = ["box_vertices", "BOX_FACES", "face_level", "draw_solid", "local_to_world"]
 
@@ -70,14 +70,20 @@ def draw_solid(img: np.ndarray, cam: PinholeCamera, pose: CameraPose, verts: np.
     """Draw the camera-facing faces; returns their outward unit normals by name.
 
     ``colours`` maps face name (or "*") to a base BGR colour; ``shade`` scales the light (e.g.
-    inside a tunnel). Faces with no colour are skipped but still reported.
+    inside a tunnel). Faces with no colour are skipped but still reported. The vertices are
+    transformed once; only faces crossing the near plane are clipped separately.
     """
     eye = np.array([pose.x, pose.y, cam.h])
+    xc, yc, zc = cam.to_camera(pose, verts[:, 0], verts[:, 1], verts[:, 2])
+    u, v = cam.to_pixels(xc, yc, zc)
+    pix = np.stack([np.rint(u * cam.ONE), np.rint(v * cam.ONE)], 1).astype(np.int32)
+    front = zc >= NEAR_M
     shown = {}
     for name, idx in faces.items():
         if only is not None and name not in only:
             continue
-        pts = verts[list(idx)]
+        sel = list(idx)
+        pts = verts[sel]
         normal = _normal(pts)
         if float(normal @ (pts.mean(axis=0) - eye)) >= 0.0:
             continue  # faces away from the camera
@@ -85,8 +91,12 @@ def draw_solid(img: np.ndarray, cam: PinholeCamera, pose: CameraPose, verts: np.
         base = colours.get(name, colours.get("*"))
         if base is None:
             continue
-        poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
-        if poly is not None:
-            colour = lit(base, face_level(normal, light) * shade, light, haze)
-            cv2.fillConvexPoly(img, poly, colour, cv2.LINE_AA, PinholeCamera.SHIFT)
+        if front[sel].all():
+            poly = pix[sel]
+        else:
+            poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
+            if poly is None:
+                continue
+        colour = lit(base, face_level(normal, light) * shade, light, haze)
+        cv2.fillConvexPoly(img, poly, colour, cv2.LINE_AA, PinholeCamera.SHIFT)
     return shown

@@ -1,0 +1,175 @@
+"""Synthetic-world speed: rendered frames per second against real time (20 FPS), and the
+throughput of ``invehicle sim generate``.
+
+Pins itself to one core, simulates a drive (the human driving, traffic on), keeps every 20 FPS
+camera state, then times, per resolution:
+
+* render: :meth:`Renderer.render` of every state (the figure the 10x-real-time target is about);
+* JPEG: ``cv2.imencode`` at the calibrated quality of the same frames (reported separately);
+* generate: a whole short ``sim generate`` (world at 100 Hz, CAN encoding and logging, render,
+  JPEG, files, pose.csv, contact sheet and map) at 640x480.
+
+Times are CPU seconds of this process (``time.process_time``) on the pinned core, so another
+job sharing the machine does not make the renderer look slower than it is; wall-clock figures
+are printed beside them. The baseline is real time: 20 frames per second of drive.
+
+    .venv/bin/python tools/bench/sim.py [--frames N] [--seed S] [--generate-s S] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+from invehicle.camera.calib import load_camera_calib
+from invehicle.sim.generate import generate_drive
+from invehicle.sim.render import Renderer
+from invehicle.sim.world import SIM_DT, World
+
+REALTIME_FPS = 20.0
+SIZES = ((640, 480), (320, 240))
+
+
+def _pin_one_core() -> str:
+    if not hasattr(os, "sched_setaffinity"):
+        return "not pinned (no sched_setaffinity)"
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return f"pinned to core {core}"
+
+
+def _machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"OpenCV {cv2.__version__}, {platform.system()} {platform.release()}")
+
+
+def _states(seed: int, frames: int):
+    """A human-driven drive's camera states at 20 FPS (``frames`` of them)."""
+    world = World(seed, frames / REALTIME_FPS + 5.0)
+    every = int(round(1.0 / REALTIME_FPS / SIM_DT))
+    out = []
+    for k in range(frames * every):
+        world.step()
+        if k % every == 0:
+            out.append(world.frame_state(len(out)))
+    return world, out
+
+
+def _time(fn, items, repeats: int) -> tuple[float, float]:
+    """(median CPU s, median wall s) per item over ``repeats`` passes."""
+    cpu, wall = [], []
+    for _ in range(repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
+        for item in items:
+            fn(item)
+        cpu.append((time.process_time() - c0) / len(items))
+        wall.append((time.perf_counter() - w0) / len(items))
+    return statistics.median(cpu), statistics.median(wall)
+
+
+def measure(seed: int, frames: int, repeats: int, generate_s: float) -> dict:
+    pinned = _pin_one_core()
+    cv2.setNumThreads(1)
+    world, states = _states(seed, frames)
+    base = load_camera_calib()
+    rows = {}
+    for w, h in SIZES:
+        calib = base.scaled(w, h)
+        renderer = Renderer(world.scene, calib)
+        renderer.render(states[0])  # warm caches (panorama, haze) as a running drive has them
+        images = [renderer.render(s) for s in states]
+        r_cpu, r_wall = _time(renderer.render, states, repeats)
+        params = [cv2.IMWRITE_JPEG_QUALITY, calib.jpeg_quality]
+        j_cpu, j_wall = _time(lambda im, p=params: cv2.imencode(".jpg", im, p), images, repeats)
+        rows[f"{w}x{h}"] = {
+            "render_ms_cpu": r_cpu * 1e3, "render_ms_wall": r_wall * 1e3,
+            "render_fps_cpu": 1.0 / r_cpu, "render_fps_wall": 1.0 / r_wall,
+            "jpeg_ms_cpu": j_cpu * 1e3, "jpeg_ms_wall": j_wall * 1e3,
+            "realtime_ratio": 1.0 / r_cpu / REALTIME_FPS,
+            "realtime_ratio_wall": 1.0 / r_wall / REALTIME_FPS,
+            "realtime_ratio_with_jpeg": 1.0 / (r_cpu + j_cpu) / REALTIME_FPS,
+        }
+    gen = _generate(seed, generate_s, base)
+    return {
+        "machine": _machine(), "cpu": pinned, "date": datetime.date.today().isoformat(),
+        "seed": seed, "frames": frames, "repeats": repeats, "baseline_fps": REALTIME_FPS,
+        "rows": rows, "generate": gen,
+        "realtime_ratio_640x480": rows["640x480"]["realtime_ratio"],
+        "realtime_ratio_320x240": rows["320x240"]["realtime_ratio"],
+        "generate_fps_640x480": gen["fps_cpu"],
+        "generate_minutes10_640x480_s": 12000.0 / gen["fps_cpu"],
+    }
+
+
+def _generate(seed: int, seconds: float, calib) -> dict:
+    with tempfile.TemporaryDirectory(prefix="bench-sim-") as tmp:
+        c0, w0 = time.process_time(), time.perf_counter()
+        result = generate_drive(Path(tmp) / "drive", minutes=seconds / 60.0, seed=seed,
+                                calib=calib, progress=False, command="tools/bench/sim.py")
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    return {"sim_s": seconds, "frames": result.frames, "cpu_s": cpu, "wall_s": wall,
+            "fps_cpu": result.frames / cpu, "fps_wall": result.frames / wall,
+            "realtime_ratio_cpu": seconds / cpu}
+
+
+def table(r: dict) -> str:
+    lines = [f"synthetic world, seed {r['seed']}, {r['frames']} frames x {r['repeats']}, "
+             f"{r['cpu']}; baseline = real time, {r['baseline_fps']:.0f} FPS",
+             f"machine: {r['machine']}; {r['date']}",
+             f"{'size':<9} {'render ms':>10} {'render fps':>11} {'x real time':>12} "
+             f"{'jpeg ms':>8} {'x incl jpeg':>12} {'(wall fps)':>11}", "-" * 79]
+    for size, row in r["rows"].items():
+        lines.append(f"{size:<9} {row['render_ms_cpu']:>10.2f} {row['render_fps_cpu']:>11.0f} "
+                     f"{row['realtime_ratio']:>11.1f}x {row['jpeg_ms_cpu']:>8.2f} "
+                     f"{row['realtime_ratio_with_jpeg']:>11.1f}x {row['render_fps_wall']:>11.0f}")
+    g = r["generate"]
+    lines += ["-" * 79,
+              f"sim generate 640x480, {g['sim_s']:.0f} s of drive: {g['frames']} frames in "
+              f"{g['cpu_s']:.1f} CPU s ({g['wall_s']:.1f} s wall) = {g['fps_cpu']:.0f} frames/s, "
+              f"{g['realtime_ratio_cpu']:.1f}x real time",
+              f"-> --minutes 10 at 640x480: about {r['generate_minutes10_640x480_s'] / 60:.1f} "
+              f"min on one core"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=400, help="camera frames per size")
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--generate-s", type=float, default=30.0,
+                        help="seconds of drive for the generate figure")
+    parser.add_argument("--json", action="store_true", help="last line: one JSON object")
+    parser.add_argument("--out", type=Path, help="also write the JSON result here")
+    args = parser.parse_args(argv)
+    if args.frames < 1 or args.repeats < 1 or args.generate_s <= 0:
+        parser.error("--frames, --repeats and --generate-s must be positive")
+    result = measure(args.seed, args.frames, args.repeats, args.generate_s)
+    print(table(result))
+    if args.out:
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
