@@ -5,8 +5,8 @@ thread that hangs cannot keep an old command alive: its prediction ages, the saf
 disengages at the next tick, and enable=0 goes out within one period. Frames are built by
 :class:`~invehicle.bus.codec.FrameEncoder` (CRC and rolling counter filled in). Ticks run on
 absolute deadlines (``start + k * period`` on the monotonic clock), so sleep overshoot never
-accumulates into drift; whole periods missed (the process was stalled) are skipped and counted
-rather than sent in a burst. A send that fails is reported as a bus error to the safety inputs.
+accumulates into drift; a tick more than half a period late (the process was stalled) restarts
+the grid from itself, so missed periods are skipped and counted rather than sent in a burst. A send that fails is reported as a bus error to the safety inputs.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ class Commander:
         self.on_bus_error, self.on_sent, self.clock = on_bus_error, on_sent, clock
         self.records: deque[SentCommand] = deque(maxlen=keep)
         self.counts = {"ticks": 0, "sent": 0, "send_errors": 0, "missed_periods": 0,
-                       "tick_errors": 0}
+                       "reanchored": 0, "tick_errors": 0}
         self._lateness: deque[float] = deque(maxlen=10_000)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -104,13 +104,17 @@ class Commander:
             delay = deadline - time.monotonic()
             if delay > 0 and self._stop.wait(delay):
                 break
-            self.tick(lateness=max(-delay, 0.0))
-            deadline += self.period
-            behind = time.monotonic() - deadline
-            if behind > self.period:  # stalled: skip whole periods instead of a burst
-                skipped = int(behind // self.period)
-                deadline += skipped * self.period
-                self.counts["missed_periods"] += skipped
+            start = time.monotonic()
+            lateness = start - deadline
+            self.tick(lateness=max(lateness, 0.0))
+            if lateness > self.period / 2:
+                # Too late to keep the grid without two frames nearly back to back: the
+                # missed periods are skipped (counted), and the grid restarts from this tick.
+                self.counts["missed_periods"] += int(lateness // self.period)
+                self.counts["reanchored"] += 1
+                deadline = start + self.period
+            else:
+                deadline += self.period
 
     def tick(self, lateness: float = 0.0) -> SentCommand | None:
         """One period's work: ask the safety layer, encode, send. Public for tests and for
