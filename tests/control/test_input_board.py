@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from invehicle.control.inputs import InputBoard
 from invehicle.vehicle.fields import FieldUpdate
 from invehicle.vehicle.state import StateEstimator
@@ -27,7 +29,7 @@ def test_posts_reach_the_snapshot_and_state_is_predicted_to_now() -> None:
     board.note_e2e(3)
     board.note_bus_error(9.5, "send failed")
     snap = board.snapshot(10.05)
-    assert snap.state.t == 10.05 and snap.state.age["angle"] == 0.05
+    assert snap.state.t == 10.05 and snap.state.age["angle"] == pytest.approx(0.05)
     assert (snap.driver_torque, snap.override_flag, snap.kit_fault) == (2.5, True, False)
     assert (snap.frame_t, snap.prediction_t) == (9.98, 9.97)
     assert snap.prediction_angle == math.radians(5.0)
