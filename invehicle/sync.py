@@ -28,7 +28,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
-from enum import Enum
+from enum import StrEnum
 from typing import Protocol
 
 import numpy as np
@@ -45,7 +45,7 @@ __all__ = ["SyncMode", "AlignedFrame", "StateSource", "OfflineTrack", "FrameStat
 log = logging.getLogger(__name__)
 
 
-class SyncMode(str, Enum):
+class SyncMode(StrEnum):
     LIVE = "live"
     OFFLINE = "offline"
 

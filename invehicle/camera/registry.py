@@ -12,7 +12,8 @@
 
 The registry maps each scheme to ``"module:Class"`` and imports only the one asked for, so
 OpenCV or ZeroMQ problems surface when (and only when) that source is used. A class may offer
-``from_spec(target, **options)``; otherwise it is called as ``Class(target, **options)``.
+``from_spec(target, **options)``; otherwise it is called as ``Class(target, **options)``, or
+with ``"scheme:target"`` for the schemes in :data:`WHOLE_SPEC` (the stream parses its own).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from dataclasses import dataclass, field
 from ..errors import ConfigError
 from .frame import CameraSource
 
-__all__ = ["SOURCES", "CameraSpec", "parse_camera_spec", "open_camera"]
+__all__ = ["SOURCES", "WHOLE_SPEC", "CameraSpec", "parse_camera_spec", "open_camera"]
 
 SOURCES: dict[str, str] = {
     "folder": "invehicle.camera.folder:FolderSource",
@@ -32,6 +33,8 @@ SOURCES: dict[str, str] = {
     "device": "invehicle.camera.device:DeviceSource",
     "zmq": "invehicle.camera.stream:FrameSubscriber",
 }
+# Schemes whose class parses its own spec grammar: it gets "scheme:target", not the target.
+WHOLE_SPEC = frozenset({"zmq"})
 
 
 @dataclass(frozen=True)
@@ -69,11 +72,12 @@ def open_camera(spec: str | CameraSpec, **options: object) -> CameraSource:
     cls = _load(parsed)
     merged = {**parsed.options, **options}
     factory = getattr(cls, "from_spec", cls)
+    target = f"{parsed.scheme}:{parsed.target}" if parsed.scheme in WHOLE_SPEC else parsed.target
     try:
-        inspect.signature(factory).bind(parsed.target, **merged)
+        inspect.signature(factory).bind(target, **merged)
     except TypeError as exc:
         raise ConfigError(f"camera spec {parsed}: {exc}") from None
-    return factory(parsed.target, **merged)
+    return factory(target, **merged)
 
 
 def _load(spec: CameraSpec) -> type:

@@ -10,11 +10,10 @@ below about 4 m/s the absolute limit takes over.
 from __future__ import annotations
 
 import math
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from ..errors import ConfigError
 from ..paths import calib_dir

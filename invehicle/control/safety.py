@@ -26,7 +26,7 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 from ..vehicle.state import VehicleState
 from .limits import SafetyConfig
@@ -37,14 +37,14 @@ __all__ = ["EngageState", "Check", "OVERRIDES", "SafetyInputs", "SteerCommand", 
 log = logging.getLogger(__name__)
 
 
-class EngageState(str, Enum):
+class EngageState(StrEnum):
     DISENGAGED = "disengaged"
     READY = "ready"
     ENGAGED = "engaged"
     FAULT = "fault"
 
 
-class Check(str, Enum):
+class Check(StrEnum):
     """Why steering is not allowed; the values appear in logs, frames.csv and transitions."""
 
     STATE_STALE = "state_stale"  # vehicle state missing, older than the timeout, or not finite

@@ -30,7 +30,7 @@ import math
 import threading
 from collections import Counter
 from dataclasses import dataclass, field, replace
-from enum import Enum
+from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -136,7 +136,7 @@ class VehicleState:
         return max(self.age.values())
 
 
-class UpdateVerdict(str, Enum):
+class UpdateVerdict(StrEnum):
     """What :meth:`StateEstimator.update` did with one sample."""
 
     ACCEPTED = "accepted"

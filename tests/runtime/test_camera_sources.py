@@ -188,6 +188,28 @@ def test_missing_device_is_a_clear_error() -> None:
         open_camera("device:front")
 
 
+def test_zmq_scheme_opens_the_stream_subscriber(tmp_path: Path) -> None:
+    stream = pytest.importorskip("invehicle.camera.stream")  # written beside this work
+    endpoint = f"ipc://{tmp_path / 'cam.sock'}"
+    publisher = stream.FramePublisher(f"zmq:{endpoint}")
+    source = open_camera(f"zmq:{endpoint},conflate=false")
+    try:
+        assert isinstance(source, CameraSource)
+        sent = synthetic_frames(1)[0]
+        got = None
+        deadline = time.monotonic() + 5.0
+        while got is None and time.monotonic() < deadline:  # subscribers join asynchronously
+            publisher.publish(sent)
+            got = source.read(timeout=0.05)
+        assert got is not None and got.capture_ns == sent.capture_ns
+        assert mean_abs_diff(got.image, sent.image) < 3
+    finally:
+        source.close()
+        publisher.close()
+    with pytest.raises(ConfigError, match="endpoint must be"):
+        open_camera("zmq:localhost:5560")
+
+
 def test_spec_parsing_and_registry_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     spec = parse_camera_spec("zmq:tcp://127.0.0.1:5560,hwm=4,conflate=true,speed=1.5")
     assert (spec.scheme, spec.target) == ("zmq", "tcp://127.0.0.1:5560")
