@@ -49,3 +49,18 @@ class TestDbwTightSafety(SafetySuite):
     E2E_FAILURES = 3
     BUS_ERROR_HOLD_S = 0.25
     RECOVER_HOLD_S = 0.3
+
+
+def test_every_angle_command_profile_has_a_suite() -> None:
+    """A new vehicle profile with an angle command must get its own subclass above."""
+    from invehicle.paths import calib_dir
+    from invehicle.vehicle.profile import load_profile
+
+    angle_profiles = set()
+    for path in sorted((calib_dir() / "vehicles").glob("*.toml")):
+        command = load_profile(path).command
+        if command is not None and command.kind == "angle":
+            angle_profiles.add(path.stem)
+    covered = {cls.PROFILE for cls in SafetySuite.__subclasses__()}
+    assert "dbw" in angle_profiles
+    assert angle_profiles <= covered, f"no safety suite for {sorted(angle_profiles - covered)}"
