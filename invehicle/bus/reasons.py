@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 __all__ = ["Reason", "REASON_TEXT", "Anomaly", "Health"]
 
 
-class Reason(str, Enum):
+class Reason(StrEnum):
     """Rejection reasons; the string values appear in stats files and logs."""
 
     BAD_CRC = "bad_crc"  # checksum/CRC byte does not match (any E2E scheme)

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import math
+import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
-
-import tomllib
 
 from ..errors import ConfigError
 from ..paths import calib_dir

@@ -13,12 +13,12 @@ Capture times are Unix-epoch nanoseconds on the camera clock; adding the drive's
 from __future__ import annotations
 
 import datetime as _dt
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import tomli_w
-import tomllib
 
 from .. import __version__
 from ..camera.calib import CameraCalib, load_camera_calib
@@ -114,7 +114,7 @@ def write_drive_toml(root: str | Path, *, vehicle: str, calib: CameraCalib, sour
     table: dict[str, Any] = {
         "drive": {
             "format": DRIVE_FORMAT, "vehicle": vehicle, "source": source,
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         },
         "provenance": {"generator": f"invehicle {__version__}", **(provenance or {})},
         **calib.to_dict(),

@@ -8,11 +8,11 @@ every name against the DBC, so a typo is one line naming the key instead of a si
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import tomllib
 from cantools.database import Database
 
 from ..bus.codec import E2EConfig, MessageCodec

@@ -8,10 +8,10 @@ from __future__ import annotations
 import copy
 import math
 import string
+import tomllib
 
 import can
 import tomli_w
-import tomllib
 from hypothesis import given
 from hypothesis import strategies as st
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import copy
 import math
+import tomllib
 
 import pytest
 import tomli_w
-import tomllib
 
 from invehicle.errors import ConfigError
 from invehicle.paths import calib_dir
