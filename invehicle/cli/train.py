@@ -1,6 +1,6 @@
 """``invehicle train``: train Deep Steering or PilotNet on drives or the Udacity layout.
 
-Multi-process / multi-machine: ``torchrun --nproc_per_node N -m invehicle train ...`` (the
+Multi-process / multi-machine: ``torchrun --nproc_per_node N -m invehicle.cli train ...`` (the
 trainer joins torchrun's process group and uses DistributedDataParallel).
 """
 

@@ -45,6 +45,7 @@ class Sequence:
     labels: np.ndarray
     times_ns: np.ndarray
     camera_only: bool = False
+    frames_dir: Path | None = None  # where <times_ns>.jpg lives (overlays need the originals)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -183,9 +184,11 @@ def clip_streams(seqs: list[Sequence], clip: int, receptive: int, batch: int, ru
     clip. Streams are cut to the shortest one (the few clips left over differ every epoch).
     """
     stride = clip - receptive + 1
+    per_seq = [_windows(len(seq), clip, stride, int(rng.integers(0, stride))) for seq in seqs]
+    # shorter runs when there are few clips, so that every stream gets some
+    run_windows = max(1, min(run_windows, sum(map(len, per_seq)) // batch))
     runs: list[tuple[int, list[int]]] = []
-    for i, seq in enumerate(seqs):
-        starts = _windows(len(seq), clip, stride, int(rng.integers(0, stride)))
+    for i, starts in enumerate(per_seq):
         runs += [(i, starts[j:j + run_windows]) for j in range(0, len(starts), run_windows)]
     order = rng.permutation(len(runs))
     streams: list[list[tuple[int, int, bool]]] = [[] for _ in range(batch)]

@@ -40,7 +40,7 @@ def read_frames(paths: Seq[Path], preprocess, desc: str = "frames"
     with ThreadPoolExecutor(max_workers=2) as pool:
         results = pool.map(lambda p: _read(p, preprocess), paths)
         for i, image in enumerate(tqdm(results, total=len(paths), desc=desc, unit="frame",
-                                       leave=False, disable=len(paths) < 500)):
+                                       leave=False, disable=True if len(paths) < 500 else None)):
             if image is not None:
                 out[i], ok[i] = image, True
     return out, ok
@@ -60,7 +60,8 @@ def build_sequences(name: str, paths: Seq[Path], labels: np.ndarray, times_ns: n
         edges = np.flatnonzero(np.diff(good))
         for s, e in zip(edges[::2] + a, edges[1::2] + a, strict=True):
             seqs.append(Sequence(name if len(seqs) == 0 else f"{name}#{len(seqs)}",
-                                 frames[s:e], labels[s:e], times_ns[s:e], camera_only))
+                                 frames[s:e], labels[s:e], times_ns[s:e], camera_only,
+                                 Path(paths[s]).parent))
     if len(runs) > 1:
         log.warning("%s: %d gap(s) in frame times; split into %d sequences", name,
                     len(runs) - 1, len(seqs))

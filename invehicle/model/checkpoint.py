@@ -53,8 +53,8 @@ class Checkpoint:
 
 def provenance(**extra: Any) -> dict[str, Any]:
     """Who made a checkpoint, when and where (strings only)."""
-    return {"created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "invehicle": __version__, "torch": torch.__version__,
+    return {"created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "invehicle": __version__, "torch": str(torch.__version__),
             "machine": f"{platform.machine()} {os.cpu_count()} cores, {platform.system()}",
             **{k: str(v) for k, v in extra.items()}}
 

@@ -47,11 +47,11 @@ class Normaliser:
         out[..., ~np.asarray(self.labelled)] = np.nan
         return out
 
-    def tensors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(mean, std, labelled mask) as float32 tensors of shape [3]."""
-        return (torch.tensor(self.mean, dtype=torch.float32),
-                torch.tensor(self.std, dtype=torch.float32),
-                torch.tensor([float(v) for v in self.labelled]))
+    def tensors(self, dtype: torch.dtype = torch.float32
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(mean, std, labelled mask) as tensors of shape [3]."""
+        return (torch.tensor(self.mean, dtype=dtype), torch.tensor(self.std, dtype=dtype),
+                torch.tensor([float(v) for v in self.labelled], dtype=dtype))
 
     def to_dict(self) -> dict:
         return {"fields": list(FIELDS), "mean": list(self.mean), "std": list(self.std),

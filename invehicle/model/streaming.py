@@ -74,7 +74,7 @@ class StreamStep(nn.Module):
     def __init__(self, model: DeepSteering, norm: Normaliser) -> None:
         super().__init__()
         self.model = model
-        mean, std, _ = norm.tensors()
+        mean, std, _ = norm.tensors(model.head.weight.dtype)
         self.register_buffer("mean", mean)
         self.register_buffer("std", std)
 
@@ -124,9 +124,11 @@ class StreamStep(nn.Module):
 class _Base:
     """Bookkeeping shared by the streaming and the recompute predictor."""
 
-    def __init__(self, model: nn.Module, norm: Normaliser, device: str = "cpu") -> None:
+    def __init__(self, model: nn.Module, norm: Normaliser, device: str = "cpu",
+                 dtype: torch.dtype = torch.float32) -> None:
         self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
+        self.dtype = dtype  # float64 only for exactness tests
+        self.model = model.to(self.device, dtype).eval()
         self.norm = norm
         self.preprocess = preprocess_of(model)
         self.input_size = (self.preprocess.width, self.preprocess.height)
@@ -144,17 +146,18 @@ class _Base:
     def reset(self) -> None:
         """Forget all context (call after a gap in frames or a change of drive)."""
         self.frames_seen = 0
-        self._prev_si = torch.zeros(1, 3, device=self.device)
+        self._prev_si = torch.zeros(1, 3, device=self.device, dtype=self.dtype)
         self._prev_valid = torch.zeros(1, 1, dtype=torch.bool, device=self.device)
 
     def _frame_tensor(self, image_bgr: np.ndarray) -> Tensor:
-        return to_tensor(self.preprocess.apply(image_bgr))[None].to(self.device)
+        return to_tensor(self.preprocess.apply(image_bgr))[None].to(self.device, self.dtype)
 
     def _remember(self, prev_state: tuple[float, float, float] | None) -> None:
         ok = prev_state is not None and len(prev_state) == 3 and \
             all(math.isfinite(float(v)) for v in prev_state)
         if ok:
-            self._prev_si = torch.tensor([[float(v) for v in prev_state]], device=self.device)
+            self._prev_si = torch.tensor([[float(v) for v in prev_state]], device=self.device,
+                                         dtype=self.dtype)
         self._prev_valid = torch.tensor([[ok]], device=self.device)
 
     def _prediction(self, y_si: Tensor | None) -> Prediction:
@@ -172,7 +175,7 @@ class StreamingPredictor(_Base):
     def reset(self) -> None:
         super().reset()
         if isinstance(self.model, DeepSteering):
-            self._step = StreamStep(self.model, self.norm).to(self.device).eval()
+            self._step = StreamStep(self.model, self.norm).to(self.device, self.dtype).eval()
             like = self._step.mean
             self._caches = self._step.initial_caches(like)
             self._state = self.model.initial_state(1, like)
@@ -202,7 +205,7 @@ class ClipRecomputePredictor(_Base):
     def reset(self) -> None:
         super().reset()
         self._frames: list[Tensor] = []
-        self._step = StreamStep(self.model, self.norm).to(self.device).eval()
+        self._step = StreamStep(self.model, self.norm).to(self.device, self.dtype).eval()
         self._state = self.model.initial_state(1, self._step.mean)
 
     @torch.inference_mode()

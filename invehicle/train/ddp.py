@@ -1,6 +1,6 @@
 """Multi-process training through torchrun: DistributedDataParallel on gloo (CPU) or nccl (GPU).
 
-``torchrun --nproc_per_node N -m invehicle train ...`` (or over several machines with
+``torchrun --nproc_per_node N -m invehicle.cli train ...`` (or over several machines with
 ``--nnodes/--rdzv-endpoint``) sets RANK/WORLD_SIZE/MASTER_ADDR; the trainer then joins the group,
 wraps its loss module in DDP (gradients are averaged across processes after every backward, so
 every rank holds identical weights) and each rank trains on its own slice of every batch.

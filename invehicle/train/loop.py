@@ -24,7 +24,7 @@ import torch
 from tqdm import tqdm
 
 from ..data.clips import Sequence, mirrored
-from ..errors import ModelError
+from ..errors import DataError, ModelError
 from ..model.checkpoint import load_checkpoint, save_checkpoint
 from ..model.norm import Normaliser
 from .ddp import DDPContext, all_reduce_sum, wrap
@@ -176,6 +176,9 @@ class Trainer:
             bar.update(1)
             bar.set_postfix(loss=f"{parts['loss']:.3f}")
         bar.close()
+        if n == 0:
+            raise DataError(f"train: the training data holds no full batch ({self.cfg.batch} "
+                            "clips or frames per process)")
         keys = sorted(sums)
         reduced = all_reduce_sum([sums[k] for k in keys] + [float(n)], self.ddp)
         means = {k: v / max(reduced[-1], 1.0) for k, v in zip(keys, reduced[:-1], strict=True)}

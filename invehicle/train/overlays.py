@@ -1,0 +1,90 @@
+"""Saliency overlays on the original frames: PNG per frame, a captioned grid, an optional MP4."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+from torch import nn
+
+from ..data.clips import Sequence
+from ..errors import DataError
+from ..model.saliency import overlay, saliency_for_frame
+from ..model.streaming import preprocess_of
+
+__all__ = ["frame_overlay", "write_overlays", "write_video"]
+
+log = logging.getLogger(__name__)
+
+
+def _original(seq: Sequence, index: int) -> np.ndarray:
+    if seq.frames_dir is None:
+        raise DataError(f"{seq.name}: original frames are not on disk")
+    path = seq.frames_dir / f"{int(seq.times_ns[index])}.jpg"
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DataError(f"{path}: unreadable frame")
+    return image
+
+
+def frame_overlay(model: nn.Module, seq: Sequence, index: int) -> np.ndarray:
+    """Overlay for frame ``index`` of ``seq`` (using its receptive field of earlier frames)."""
+    context = getattr(model.config, "receptive_frames", 1)
+    if not context - 1 <= index < len(seq):
+        raise DataError(f"saliency: frame {index} needs {context - 1} earlier frames in "
+                        f"{seq.name} ({len(seq)} frames)")
+    mask = saliency_for_frame(model, seq.frames[index - context + 1:index + 1])
+    return overlay(_original(seq, index), mask, preprocess_of(model))
+
+
+def _caption(image: np.ndarray, text: str) -> np.ndarray:
+    out = image.copy()
+    (w, h), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
+    cv2.rectangle(out, (0, 0), (w + 10, h + 10), (0, 0, 0), -1)
+    cv2.putText(out, text, (5, h + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return out
+
+
+def write_overlays(model: nn.Module, seq: Sequence, indices: list[int], out_dir: Path,
+                   grid: Path | None = None) -> list[Path]:
+    """One PNG per frame in ``out_dir``; ``grid``: frames side by side with their overlays."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written, rows = [], []
+    for i in indices:
+        over = frame_overlay(model, seq, i)
+        path = out_dir / f"saliency_{int(seq.times_ns[i])}.png"
+        cv2.imwrite(str(path), over)
+        written.append(path)
+        angle = seq.labels[i, 2]
+        text = f"frame {i}, angle {angle:+.3f} rad" if np.isfinite(angle) else f"frame {i}"
+        rows.append(np.hstack([_caption(_original(seq, i), text), over]))
+    if grid is not None and rows:
+        grid.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(grid), np.vstack(rows))
+        written.append(grid)
+    return written
+
+
+def write_video(model: nn.Module, seq: Sequence, start: int, stop: int, path: Path,
+                fps: float = 20.0) -> Path:
+    """Overlays of frames [start, stop) as an MP4 (cv2.VideoWriter, mp4v)."""
+    context = getattr(model.config, "receptive_frames", 1)
+    start = max(start, context - 1)
+    if stop <= start:
+        raise DataError(f"saliency: empty video range {start}:{stop}")
+    first = frame_overlay(model, seq, start)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                             (first.shape[1], first.shape[0]))
+    if not writer.isOpened():
+        raise DataError(f"{path}: OpenCV cannot write MP4 here")
+    try:
+        writer.write(first)
+        for i in range(start + 1, min(stop, len(seq))):
+            writer.write(frame_overlay(model, seq, i))
+    finally:
+        writer.release()
+    return path

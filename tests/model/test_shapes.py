@@ -1,0 +1,81 @@
+"""Both presets and every ablation build, run forward and report their geometry."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from invehicle.errors import ModelError
+from invehicle.model.config import ABLATIONS, ModelConfig, preset
+from invehicle.model.deep_steering import DeepSteering
+from invehicle.model.pilotnet import PilotNet, PilotNetConfig
+
+
+@pytest.mark.parametrize("name", ["cpu", "paper"])
+@pytest.mark.parametrize("ablation", [None, *ABLATIONS])
+def test_forward_shapes(name: str, ablation: str | None) -> None:
+    cfg = preset(name, ablation=ablation)
+    model = DeepSteering(cfg).eval()
+    batch = 1 if name == "paper" else 2
+    clip = torch.rand(batch, 3, cfg.clip_frames, cfg.height, cfg.width) * 2 - 1
+    with torch.no_grad():
+        out, state = model(clip)
+    assert out.shape == (batch, cfg.predicted_per_clip, 3)
+    assert torch.isfinite(out).all()
+    assert state.lstm_h.shape == (batch, cfg.lstm_hidden)
+    h, w = cfg.spatial_sizes()[-1]
+    expected = (batch, cfg.convlstm_channels, h, w) if cfg.convlstm else (batch, 0)
+    assert tuple(state.conv_h.shape) == expected
+
+
+def test_paper_geometry() -> None:
+    """320x240, first layer 16x16 stride 6 over 3 frames: 15 frames -> 13 -> ... -> 10."""
+    cfg = preset("paper")
+    assert (cfg.width, cfg.height) == (320, 240)
+    assert cfg.layers[0] == (64, 3, 16, 6)
+    assert cfg.receptive_frames == 6 and cfg.predicted_per_clip == 10
+    assert cfg.spatial_sizes() == [(38, 51), (17, 24), (13, 20), (9, 16)]
+
+
+def test_ablations_change_the_network() -> None:
+    full = DeepSteering(preset("cpu"))
+    assert len(full.aggregate) == len(full.config.layers) + 1  # every scale + the ConvLSTM
+    assert len(DeepSteering(preset("cpu", ablation="no_residual")).aggregate) == 1
+    assert DeepSteering(preset("cpu", ablation="no_convlstm")).convlstm is None
+    nofb = DeepSteering(preset("cpu", ablation="no_feedback"))
+    assert nofb.lstm.input_size == full.config.feature_dim
+    assert full.lstm.input_size == full.config.feature_dim + 3  # 128 + (speed, torque, angle)
+    assert full.head.in_features == 128 + 64 + 3                 # the paper's 195
+
+
+def test_pilotnet_layers() -> None:
+    model = PilotNet()
+    assert model.convs(torch.zeros(1, 3, 66, 200)).flatten(1).shape[1] == 1152
+    assert model(torch.zeros(4, 3, 66, 200)).shape == (4, 1)
+    assert 240_000 < sum(p.numel() for p in model.parameters()) < 260_000  # "about 250k"
+
+
+@pytest.mark.parametrize("bad", [
+    dict(feedback_mode="sometimes"), dict(width=8, height=8), dict(clip_frames=3),
+    dict(layers=((4, 0, 3, 1),)), dict(crop_top=0.9, crop_bottom=0.1), dict(fc_dropout=1.0),
+])
+def test_bad_configs_are_one_line_errors(bad: dict) -> None:
+    with pytest.raises(ModelError) as info:
+        ModelConfig(**bad)
+    assert "\n" not in str(info.value)
+
+
+def test_unknown_preset_and_keys() -> None:
+    with pytest.raises(ModelError, match="unknown model preset"):
+        preset("gpu")
+    with pytest.raises(ModelError, match="unknown ablation"):
+        preset("cpu", ablation="no_lstm")
+    with pytest.raises(ModelError, match="unknown keys"):
+        ModelConfig.from_dict({"width": 10, "colour": "red"})
+    with pytest.raises(ModelError):
+        PilotNetConfig(width=100)
+
+
+def test_config_round_trip() -> None:
+    cfg = preset("paper", ablation="no_convlstm", feedback_mode="measured")
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
