@@ -18,7 +18,20 @@ import numpy as np
 from .road import Road, RoadLayout
 from .vehicle import Vehicle
 
-__all__ = ["DriverTraits", "HumanDriver", "Wander"]
+__all__ = ["DriverTraits", "HumanDriver", "Wander", "pursuit_deg"]
+
+
+def pursuit_deg(road: Road, x: float, y: float, yaw: float, s: float, lateral: float,
+                lookahead_m: float, wheelbase_m: float, steer_ratio: float) -> float:
+    """Pure pursuit: the steering-wheel angle (deg, + left) that arcs a rear axle at (x, y, yaw)
+    through the point ``lookahead_m`` ahead of arc length ``s`` on the path ``lateral`` metres
+    left of the centre line."""
+    tx, ty = road.to_world(s + lookahead_m, lateral)
+    dx, dy = float(tx) - x, float(ty) - y
+    c, sn = math.cos(yaw), math.sin(yaw)
+    ahead, left = dx * c + dy * sn, -dx * sn + dy * c
+    curvature = 2.0 * left / max(ahead * ahead + left * left, 1.0)
+    return math.degrees(math.atan(curvature * wheelbase_m)) * steer_ratio
 
 
 @dataclass(frozen=True)
@@ -40,9 +53,9 @@ class DriverTraits:
         return DriverTraits(
             lookahead_s=float(rng.uniform(0.85, 1.4)),
             min_lookahead_m=float(rng.uniform(5.0, 8.0)),
-            reaction_s=float(rng.uniform(0.12, 0.3)),
-            noise_deg=float(rng.uniform(0.5, 2.0)),
-            bias_m=float(rng.uniform(0.05, 0.3)),
+            reaction_s=float(rng.uniform(0.12, 0.25)),
+            noise_deg=float(rng.uniform(0.4, 1.4)),
+            bias_m=float(rng.uniform(0.05, 0.25)),
             comfort_lat=float(rng.uniform(1.8, 3.0)),
             hands_tau_s=float(rng.uniform(0.1, 0.22)),
             hands_rate_dps=float(rng.uniform(250.0, 450.0)),
@@ -90,17 +103,10 @@ class HumanDriver:
         return float(speeds[max(0, int(np.searchsorted(starts, s, side="right")) - 1)])
 
     def pursuit_deg(self, veh: Vehicle, s: float, lateral: float) -> float:
-        """Pure pursuit: the steering-wheel angle that arcs the rear axle through the preview
-        point on the path ``lateral`` metres left of the centre line."""
+        """The driver's pure pursuit: look-ahead grows with speed."""
         ld = max(self.t.min_lookahead_m, self.t.lookahead_s * veh.speed)
-        tx, ty = self.road.to_world(s + ld, lateral)
-        dx, dy = float(tx) - veh.x, float(ty) - veh.y
-        c, sn = math.cos(veh.yaw), math.sin(veh.yaw)
-        ahead, left = dx * c + dy * sn, -dx * sn + dy * c
-        dist2 = max(ahead * ahead + left * left, 1.0)
-        curvature = 2.0 * left / dist2
-        wheel = math.atan(curvature * veh.p.wheelbase_m)
-        return math.degrees(wheel) * veh.p.steer_ratio
+        return pursuit_deg(self.road, veh.x, veh.y, veh.yaw, s, lateral, ld,
+                           veh.p.wheelbase_m, veh.p.steer_ratio)
 
     def steer(self, veh: Vehicle, s: float) -> float:
         """This tick's steering target (deg), as the driver decided ``reaction_s`` ago."""

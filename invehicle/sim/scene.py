@@ -17,7 +17,7 @@ import numpy as np
 from .lighting import LightSchedule
 from .road import Road, RoadLayout, generate_road, random_layout
 
-__all__ = ["Props", "Tunnel", "Appearance", "Scene", "build_scene", "ZONES"]
+__all__ = ["Props", "Tunnel", "Appearance", "Scene", "build_scene", "build_road", "ZONES"]
 
 ZONES = ("forest", "open", "rural", "suburban")
 # per zone and side: mean spacing (m) of trees, poles (0 = none), houses, signs
@@ -132,11 +132,17 @@ class Scene:
         }
 
 
+def build_road(seed: int, length_m: float) -> Road:
+    """The road of ``seed`` alone (what a controller rebuilds without the rest of the scene)."""
+    rng = np.random.default_rng([seed, 0])
+    return generate_road(rng, length_m, random_layout(rng))
+
+
 def build_scene(seed: int, length_m: float, duration_s: float) -> Scene:
     """The whole static world for ``seed``; each component draws from its own generator."""
-    rngs = [np.random.default_rng([seed, k]) for k in range(6)]
-    layout = random_layout(rngs[0])
-    road = generate_road(rngs[0], length_m, layout)
+    road = build_road(seed, length_m)  # draws from generator [seed, 0]
+    layout = road.layout
+    rngs = {k: np.random.default_rng([seed, k]) for k in range(1, 6)}
     tunnels = _tunnels(rngs[1], road)
     zones = _zones(rngs[2], road.length)
     props = _props(rngs[2], road, layout, zones, tunnels)

@@ -18,10 +18,15 @@ from .shadows import TUNNEL_LEVEL
 from .traffic import Traffic
 from .vehicle import Vehicle, VehicleParams, driver_torque
 
-__all__ = ["SIM_DT", "KitCommand", "Truth", "World"]
+__all__ = ["SIM_DT", "KitCommand", "Truth", "World", "road_length_for"]
 
 SIM_DT = 0.01  # 100 Hz: the SteerReport1 rate
 _MAX_SPEED = 31.0  # m/s: the road is made long enough for this over the duration
+
+
+def road_length_for(duration_s: float) -> float:
+    """Road length (m) a drive of ``duration_s`` gets: enough at the highest cruising speed."""
+    return _MAX_SPEED * max(duration_s, 10.0) + 600.0
 
 
 @dataclass(frozen=True)
@@ -54,8 +59,8 @@ class World:
 
     def __init__(self, seed: int, duration_s: float, dt: float = SIM_DT) -> None:
         self.seed, self.dt, self.t = seed, dt, 0.0
-        length = _MAX_SPEED * max(duration_s, 10.0) + 600.0
-        self.scene: Scene = build_scene(seed, length, duration_s)
+        self.duration_s = duration_s
+        self.scene: Scene = build_scene(seed, road_length_for(duration_s), duration_s)
         road, lay = self.scene.road, self.scene.layout
         rng = np.random.default_rng([seed, 20])
         self.driver = HumanDriver(rng, road, lay, dt)
@@ -95,9 +100,11 @@ class World:
         grab = self._grab_nm if self.t < self._grab_until else 0.0
         self.torque = driver_torque(veh, self.hands_on, grab, self._torque_noise.step(self.dt))
 
-    def take_over(self, direction: float, duration_s: float = 0.6) -> None:
-        """The human grabs the wheel: a sharp torque (3-4 Nm) towards ``direction`` (+ left)."""
-        self._grab_nm = math.copysign(3.2 + 0.6 * abs(math.sin(self.t)), direction or 1.0)
+    def take_over(self, direction: float, torque_nm: float = 3.2,
+                  duration_s: float = 0.6) -> None:
+        """The human grabs the wheel: a sharp ``torque_nm`` (plus up to 0.6) for ``duration_s``
+        towards ``direction`` (+ left), then steers themselves."""
+        self._grab_nm = math.copysign(torque_nm + 0.6 * abs(math.sin(self.t)), direction or 1.0)
         self._grab_until = self.t + duration_s
         self.driver.hold(self.vehicle.wheel_deg)
 
