@@ -24,11 +24,12 @@ from typing import Any
 
 import can
 
+from ..errors import ConfigError
 from .codec import MessageCodec
 from .validate import DecodedFrame, FrameValidator, Verdict
 
 __all__ = ["E2E_FAILURE_LIMIT", "Clock", "ReaderHealth", "ReaderSnapshot", "BusReader",
-           "add_subscriber"]
+           "add_subscriber", "message_filters"]
 
 log = logging.getLogger(__name__)
 
@@ -156,12 +157,32 @@ class BusReader(can.Listener):
 
     # -- running --------------------------------------------------------------------------------
 
+    def filter_messages(self) -> frozenset[str]:
+        """Messages ``start(kernel_filters=True)`` lets through: every message of the DBC."""
+        return frozenset(self.codec.by_name)
+
     def start(self, bus: can.BusABC | Sequence[can.BusABC], *, own: bool = False,
-              timeout: float = 0.1) -> can.Notifier:
-        """Read ``bus`` (or several) on a Notifier thread; ``own``: shut them down in stop()."""
+              timeout: float = 0.1, kernel_filters: bool = False) -> can.Notifier:
+        """Read ``bus`` (or several) on a Notifier thread; ``own``: shut them down in stop().
+
+        ``kernel_filters``: receive only the frame IDs of :meth:`filter_messages`. On socketcan
+        python-can installs them as ``CAN_RAW_FILTER`` on the socket, so the kernel drops every
+        other frame before this process wakes up: on a fully loaded bus the reader then costs
+        only what its own messages cost. Other interfaces apply the same filters in python-can
+        (the result is the same, the saving smaller). Frames filtered out are never seen, so
+        they are not counted as ``unknown_id``. A bus that already has filters is refused
+        (replacing them would silently widen or narrow what its owner asked for).
+        """
         if self._notifier is not None:
             raise RuntimeError("reader already started")
         buses = list(bus) if isinstance(bus, Sequence) else [bus]
+        if kernel_filters:
+            filters = message_filters(self.codec, self.filter_messages())
+            for one in buses:
+                if one.filters:
+                    raise ConfigError(f"kernel_filters: {one.channel_info} already has "
+                                      f"filters {one.filters}")
+                one.set_filters(filters)
         if own:
             self._owned_buses.extend(buses)
         self._notifier = can.Notifier(buses, [self], timeout=timeout)
@@ -232,6 +253,17 @@ class BusReader(can.Listener):
                     return False
                 self._arrived.wait(min(left, 0.1))
         return True
+
+
+def message_filters(codec: MessageCodec, names: Iterable[str]) -> list[dict[str, Any]]:
+    """python-can filters (``can_id``/``can_mask``/``extended``) matching exactly ``names``."""
+    filters = []
+    for name in sorted(names):
+        message = codec.spec(name).message
+        mask = 0x1FFFFFFF if message.is_extended_frame else 0x7FF
+        filters.append({"can_id": message.frame_id, "can_mask": mask,
+                        "extended": message.is_extended_frame})
+    return filters
 
 
 def add_subscriber(lock: threading.RLock, subscribers: list,

@@ -57,6 +57,10 @@ class VehicleReader(BusReader):
         self._timeouts.update({flag.name: self.codec.spec(flag.message).timeout_s
                                for flag in profile.flags.values()})
 
+    def filter_messages(self) -> frozenset[str]:
+        """With ``kernel_filters``: only the messages carrying the profile's fields and flags."""
+        return self.profile.watched_messages
+
     def _on_accepted(self, frame: DecodedFrame, received: float) -> Sequence[FieldUpdate]:
         updates = self.stream.extract(frame) + self.stream.extractor.flags(frame)
         for update in updates:
@@ -111,8 +115,17 @@ class VehicleReader(BusReader):
 
 
 def open_vehicle_reader(profile: VehicleProfile, spec: str | BusSpec | None = DEFAULT_BUS, *,
-                        clock: Clock = time.time) -> VehicleReader:
-    """Open the bus ``spec`` names and start a VehicleReader on it; ``stop()`` closes both."""
+                        clock: Clock = time.time, kernel_filters: bool = False) -> VehicleReader:
+    """Open the bus ``spec`` names and start a VehicleReader on it; ``stop()`` closes both.
+
+    ``kernel_filters``: receive only the profile's watched messages (filtered in the kernel on
+    socketcan; see :meth:`BusReader.start`), what a reader on a loaded vehicle bus should do.
+    """
     reader = VehicleReader(profile, clock=clock)
-    reader.start(open_bus(spec), own=True)
+    bus = open_bus(spec)
+    try:
+        reader.start(bus, own=True, kernel_filters=kernel_filters)
+    except Exception:
+        bus.shutdown()
+        raise
     return reader
