@@ -118,12 +118,12 @@ class HumanDriver:
     def accel(self, veh: Vehicle, s: float, lead: tuple[float, float] | None) -> float:
         """Acceleration for the cruising speed, the curves ahead and the car in front (IDM)."""
         v = veh.speed
-        horizon = np.linspace(0.0, max(40.0, 5.0 * v), 12)
+        horizon = np.linspace(0.0, max(50.0, 6.0 * v), 16)
         kappa = np.abs(self.road.curvature_at(s + horizon))
         v_curve = np.sqrt(self.t.comfort_lat / np.maximum(kappa, 1e-4))
-        reachable = np.sqrt(v_curve ** 2 + 2.0 * 1.8 * horizon)  # braking at 1.8 m/s^2
+        reachable = np.sqrt(v_curve ** 2 + 2.0 * 1.4 * horizon)  # planning to brake gently
         target = min(self.cruise_speed(s), float(reachable.min()))
-        a = min(max(0.8 * (target - v), -3.5), 1.4)
+        a = min(max(1.0 * (target - v), -3.5), 1.4)
         if lead is not None:
             gap, v_lead = lead
             desired = 4.0 + v * 1.6 + v * (v - v_lead) / (2.0 * math.sqrt(1.4 * 2.0))

@@ -176,10 +176,10 @@ class GroundPainter:
                d1: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Ground quads between arc lengths s0..s1 and offsets d0..d1, projected; and which
         of the inputs they are (quads reaching behind the near plane are left out)."""
-        road = self.scene.road
-        corners = [(s0, d0), (s1, d0), (s1, d1), (s0, d1)]
-        xs, ys = zip(*(road.to_world(s, d) for s, d in corners), strict=True)
-        wx, wy = np.stack(xs, 1), np.stack(ys, 1)
+        n = len(s0)
+        wx, wy = self.scene.road.to_world(np.concatenate([s0, s1, s1, s0]),
+                                          np.concatenate([d0, d0, d1, d1]))
+        wx, wy = wx.reshape(4, n).T, wy.reshape(4, n).T
         xc, yc, zc = self.cam.to_camera(pose, wx, wy, 0.0)
         keep = (zc >= NEAR_GROUND_M).all(axis=1)
         u, v = self.cam.to_pixels(xc[keep], yc[keep], zc[keep])
@@ -235,7 +235,7 @@ class GroundPainter:
             shifted[:, 1] -= off
             by_level.setdefault(value, []).append(shifted)
         for value in sorted(by_level, reverse=True):  # darkest last
-            cv2.fillPoly(mask, by_level[value], value, cv2.LINE_AA, PinholeCamera.SHIFT)
+            cv2.fillPoly(mask, by_level[value], value, cv2.LINE_8, PinholeCamera.SHIFT)
         if by_level:
             cv2.blur(mask, (5, 3), dst=mask)  # penumbra: shadow edges are never razor sharp
 

@@ -273,12 +273,16 @@ class PropPainter:
             if lo is not None:
                 cv2.fillPoly(img, [lo], colour, cv2.LINE_AA, _S)
             post = lit((90, 95, 100), level, light, 0.2)
-            xc, yc, zc = self.cam.to_camera(pose, np.repeat(x, 2).reshape(-1, 2),
-                                            np.repeat(y, 2).reshape(-1, 2), np.array([0.0, 0.6]))
-            u, v = self.cam.to_pixels(xc, yc, zc)
-            for k in np.nonzero(zc.min(axis=1) > 1.0)[0]:
-                cv2.line(img, _pt(u[k, 0], v[k, 0]), _pt(u[k, 1], v[k, 1]), post,
-                         max(1, int(0.12 * self.cam.fx / zc[k, 0])), cv2.LINE_8, _S)
+            near = ss < s_cam + 45.0  # posts farther away are below a pixel
+            xc, yc, zc = self.cam.to_camera(pose, np.repeat(x[near], 2).reshape(-1, 2),
+                                            np.repeat(y[near], 2).reshape(-1, 2),
+                                            np.array([0.0, 0.6]))
+            ok = zc.min(axis=1) > 1.0
+            u, v = self.cam.to_pixels(xc[ok], yc[ok], zc[ok])
+            pts = np.stack([np.rint(u * _ONE), np.rint(v * _ONE)], -1).astype(np.int32)
+            width = np.maximum(1, (0.12 * self.cam.fx / zc[ok, 0]).astype(int))
+            for w in np.unique(width):  # one polylines call per line width
+                cv2.polylines(img, list(pts[width == w]), False, post, int(w), cv2.LINE_8, _S)
 
 
 def _pole_draw(u: np.ndarray, v: np.ndarray, w: float, arm_px, wires, colour, wire_c):
@@ -292,6 +296,11 @@ def _pole_draw(u: np.ndarray, v: np.ndarray, w: float, arm_px, wires, colour, wi
         if wires:
             cv2.polylines(img, wires, False, wire_c, 1, cv2.LINE_AA, _S)
     return draw
+
+
+# crown clumps: offset (in crown radii, the sun side first), size, lit (1) or shaded (0)
+_CLUMPS = ((0.3, -0.25, 0.62, 1), (-0.45, 0.2, 0.5, 0), (0.55, 0.2, 0.42, 1),
+           (-0.2, -0.6, 0.4, 1), (-0.6, -0.25, 0.38, 0))
 
 
 def _tree_draw(u: np.ndarray, v: np.ndarray, rp: float, conifer: bool, scale: float,
@@ -313,11 +322,11 @@ def _tree_draw(u: np.ndarray, v: np.ndarray, rp: float, conifer: bool, scale: fl
             return
         vc = float(v[2])
         cv2.circle(img, _pt(u0, vc), int(rp * _ONE), dark, -1, line, _S)
-        if rp > 2.0:
-            cv2.circle(img, _pt(u0 + sun_side * 0.3 * rp, vc - 0.25 * rp),
-                       int(0.62 * rp * _ONE), bright, -1, line, _S)
-            cv2.circle(img, _pt(u0 - sun_side * 0.45 * rp, vc + 0.2 * rp),
-                       int(0.5 * rp * _ONE), dark, -1, line, _S)
+        if rp <= 2.0:
+            return
+        for du, dv, k, colour in _CLUMPS[: 5 if rp > 8.0 else 2]:
+            cv2.circle(img, _pt(u0 + sun_side * du * rp, vc + dv * rp), int(k * rp * _ONE),
+                       bright if colour else dark, -1, line, _S)
     return draw
 
 

@@ -184,7 +184,8 @@ def _tunnels(rng: np.random.Generator, road: Road) -> list[Tunnel]:
         length = rng.uniform(90.0, 420.0) if kind == "tunnel" else rng.uniform(9.0, 22.0)
         i0, i1 = int((s - 80.0) / 0.5), int((s + length + 40.0) / 0.5)
         if straight[i0:i1].all():
-            face = _bgr(rng.uniform([120, 120, 120], [175, 175, 180]))
+            grey = rng.uniform(115.0, 175.0)
+            face = _bgr((grey, grey * rng.uniform(0.97, 1.02), grey * rng.uniform(1.0, 1.06)))
             height = rng.uniform(5.2, 6.5) if kind == "tunnel" else rng.uniform(4.8, 5.8)
             out.append(Tunnel(float(s), float(s + length), kind, float(height), face))
             s += length + rng.exponential(1100.0) + 150.0

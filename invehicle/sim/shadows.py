@@ -60,12 +60,22 @@ class ShadowCaster:
             return
         stretch = min(1.0 / max(math.sin(light.sun_elev), 0.1), 4.0)
         ax, ay = away
-        r, z = t["crown_r"][win][:, None], t["crown_z"][win][:, None]
-        fx, fy = t["x"][win][:, None], t["y"][win][:, None]
+        r, z = t["crown_r"][win], t["crown_z"][win]
         shift = np.minimum(z * reach, _MAX_REACH_M)
+        # only shadows that can reach the road or its verges are worth drawing
+        h = self.scene.road.sample(t["s"][win])[2]
+        across = shift * (-np.sin(h) * ax + np.cos(h) * ay)  # towards +d
+        d_shadow = t["d"][win] + across
+        near_road = (d_shadow - r * stretch < self.scene.outer_left + 4.0) & (
+            d_shadow + r * stretch > self.scene.outer_right - 4.0)
+        if not near_road.any():
+            return
+        keep = np.nonzero(near_road)[0] + win.start
+        r, z, shift = r[near_road][:, None], z[near_road][:, None], shift[near_road][:, None]
+        fx, fy = t["x"][keep][:, None], t["y"][keep][:, None]
         cx, cy = fx + ax * shift, fy + ay * shift
         # a crown's shadow is three overlapping blobs (seeded by the tree's shade value)
-        jitter = t["shade"][win][:, None]
+        jitter = t["shade"][keep][:, None]
         for k, (da, db, scale) in enumerate(((0.0, 0.0, 1.0), (0.45, 0.35, 0.7),
                                               (-0.4, -0.4, 0.65))):
             sa = da * r * stretch * (0.5 + jitter)

@@ -62,10 +62,10 @@ class StructurePainter:
         # cross-section from the right floor edge over the ceiling to the left floor edge
         profile = [(wr, 0.0), (wr, h - 1.2), (wr + 1.4, h), (wl - 1.4, h), (wl, h - 1.2),
                    (wl, 0.0)]
-        level = TUNNEL_LEVEL * 2.2
-        wall = lit((175, 178, 175), level, light)
-        tiles = lit((205, 215, 215), level * 1.15, light)
-        ceiling = lit((110, 110, 110), level * 0.7, light)
+        level = TUNNEL_LEVEL * 1.3  # lamp light on the walls, a little more than on the road
+        wall = lit((165, 168, 165), level, light)
+        tiles = lit((200, 210, 210), level * 1.15, light)
+        ceiling = lit((100, 100, 100), level * 0.55, light)
         colours = [wall, ceiling, ceiling, ceiling, wall]
         lamp = (120, 215, 255) if tunnel.kind == "tunnel" else None
         cap = b < tunnel.s1  # the exit is beyond view: close the tube
