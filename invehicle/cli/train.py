@@ -86,6 +86,9 @@ def add_subparser(subparsers) -> None:
     g.add_argument("--fc-dropout", type=float)
     g.add_argument("--conv-dropout", type=float)
     g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--ema", type=float, default=0.0,
+                   help="validate and keep an exponential moving average of the weights "
+                        "with this decay per step (e.g. 0.99; default off)")
     g.add_argument("--max-batches", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--threads", type=int, help="torch threads (default: all cores)")
     p.add_argument("--resume", nargs="?", const="auto", metavar="CKPT",
@@ -122,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
                          batch=args.batch, frame_batch=args.frame_batch,
                          clip_grad=args.clip_grad, aux_weight=args.aux_weight,
                          run_windows=args.run_windows, mirror=mirror, mirror_phases=phases,
-                         seed=args.seed, max_batches=args.max_batches)
+                         seed=args.seed, max_batches=args.max_batches, ema=args.ema)
     resume = None
     if args.resume:
         resume = args.out / "last.pt" if args.resume == "auto" else Path(args.resume)

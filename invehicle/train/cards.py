@@ -37,11 +37,12 @@ def write_card(ckpt_path: Path, trained: Any, by_name: dict[str, EvalRow], rows:
         f"Trained on `{ckpt.provenance.get('data')}` ({ckpt.provenance.get('train_frames')} "
         f"training frames); model selection on {ckpt.provenance.get('val')}. Best epoch "
         f"{trained.summary['best_epoch']} of {trained.summary['epochs']}.", "",
+        f"Recipe: {_recipe(trained.recipe or trained.entry.recipe)}.", "",
         "## Reproduce", "", "```sh", command, "```", "",
         f"## Numbers ({title})", "",
-        "| model | angle RMSE (rad) | frames |", "|---|---|---|",
+        "| model | angle RMSE (rad) | frames | note |", "|---|---|---|---|",
         *[f"| {r.name}{' (this model)' if r.name == row.name else ''} | {_fmt(r.rmse)} | "
-          f"{r.frames} |" for r in rows], "",
+          f"{r.frames} | {r.note} |" for r in rows], "",
         "## Input and output", "",
         f"Input: {_input(cfg)}. Output: (speed m/s, torque, steering-wheel angle rad, positive "
         "= left), unstandardised with the stored statistics: mean "
@@ -63,3 +64,11 @@ def _input(cfg: dict[str, Any]) -> str:
                 f"{cfg['clip_frames']}-frame clips in training (receptive field "
                 f"{1 + sum(layer[1] - 1 for layer in cfg['layers'])} frames)")
     return f"one YUV frame, 200x66 after cropping ({crop})"
+
+
+def _recipe(cfg: Any) -> str:
+    average = f"EMA {cfg.ema:g}" if cfg.ema else "none"
+    return (f"Adam lr {cfg.lr:g} halved on plateau, weight decay {cfg.weight_decay:g}, "
+            f"{cfg.epochs} epochs, batch {cfg.batch} clips / {cfg.frame_batch} frames, gradient "
+            f"norm clipped at {cfg.clip_grad:g}, mirroring {cfg.mirror}, weight average "
+            f"{average}, seed {cfg.seed}")

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from ..data.clips import Sequence, mirrored
@@ -56,6 +57,7 @@ class TrainConfig:
     mirror_phases: tuple[int, int, int] = (0, 0, 0)
     seed: int = 0
     max_batches: int = 0           # cap per epoch, 0 = no cap (smoke tests)
+    ema: float = 0.0               # exponential moving average of the weights (0 = off)
 
     def __post_init__(self) -> None:
         self.mirror_phases = tuple(int(v) for v in self.mirror_phases)  # type: ignore[assignment]
@@ -65,6 +67,8 @@ class TrainConfig:
             self.epochs = sum(self.mirror_phases)
         if self.epochs < 1 or self.lr <= 0 or self.batch < 1 or self.clip_grad <= 0:
             raise ModelError("train: epochs, lr, batch and clip_grad must be positive")
+        if not 0.0 <= self.ema < 1.0:
+            raise ModelError("train: ema must be in [0, 1)")
 
 
 @dataclass
@@ -95,9 +99,19 @@ class Trainer:
         self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.sched = torch.optim.lr_scheduler.ReduceLROnPlateau(
             self.opt, mode="min", factor=0.5, patience=cfg.plateau_patience)
+        # Validation, best.pt and the released model use the averaged weights when ema > 0:
+        # with a few thousand frames the per-step weights wander; their average generalises
+        # more steadily (torch's AveragedModel; the raw weights keep training).
+        self.ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema),
+                                 use_buffers=True) if cfg.ema else None
         self.progress = _Progress()
         self._mirrored: list[Sequence] | None = None
         self.main = not ddp or ddp.is_main
+
+    @property
+    def eval_model(self) -> torch.nn.Module:
+        """The weights that are validated and kept as best.pt (the average when ema > 0)."""
+        return self.ema.module if self.ema is not None else self.model
 
     # ------------------------------------------------------------------ resume
     def resume(self, path: str | Path) -> None:
@@ -111,6 +125,8 @@ class Trainer:
         st = ckpt.train_state
         self.opt.load_state_dict(st["optimizer"])
         self.sched.load_state_dict(st["scheduler"])
+        if self.ema is not None:
+            self.ema.load_state_dict(st["ema"])
         torch.set_rng_state(st["torch_rng"])
         self.progress = _Progress(int(st["epoch"]), int(st["step"]), float(st["best"]),
                                   int(st["best_epoch"]), list(st.get("history", [])))
@@ -165,6 +181,8 @@ class Trainer:
             loss.backward()
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip_grad)
             self.opt.step()
+            if self.ema is not None:
+                self.ema.update_parameters(self.model)
             self.progress.step += 1
             n += 1
             parts = {"loss": float(loss.detach()), **parts}
@@ -211,7 +229,7 @@ class Trainer:
             return {"val_loss": None, "val_rmse": None, "val_rmse_speed": None,
                     "val_rmse_torque": None}
         mode = getattr(self.model.config, "feedback_mode", "none")
-        mut = ModelUnderTest("model", self.model, self.norm, mode)
+        mut = ModelUnderTest("model", self.eval_model, self.norm, mode)
         preds = np.concatenate([predict_sequence(mut, s) for s in self.val_seqs])
         truth = np.concatenate([s.labels for s in self.val_seqs])
         ok = np.ones(len(truth), bool)
@@ -232,10 +250,12 @@ class Trainer:
                  "best_epoch": p.best_epoch, "optimizer": self.opt.state_dict(),
                  "scheduler": self.sched.state_dict(), "torch_rng": torch.get_rng_state(),
                  "history": p.history, "train_config": _plain(asdict(self.cfg))}
+        if self.ema is not None:
+            state["ema"] = self.ema.state_dict()
         save_checkpoint(self.out / "last.pt", self.model, self.norm, provenance=prov,
                         metrics=metrics, train_state=state)
         if row["best"] or not (self.out / "best.pt").exists():
-            save_checkpoint(self.out / "best.pt", self.model, self.norm, provenance=prov,
+            save_checkpoint(self.out / "best.pt", self.eval_model, self.norm, provenance=prov,
                             metrics=metrics)
 
 

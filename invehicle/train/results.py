@@ -22,11 +22,14 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime as _dt
+import json
 import logging
+import multiprocessing
 import shlex
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -47,8 +50,13 @@ __all__ = ["Entry", "HMB3_ENTRIES", "run_suite", "main"]
 
 log = logging.getLogger(__name__)
 
-DS_RECIPE = TrainConfig(epochs=40, lr=3e-4, mirror="mix")
-PILOTNET_RECIPE = TrainConfig(epochs=30, lr=3e-4, frame_batch=32)
+# Deviations from the paper's recipe, for a run of minutes on two CPU cores: lr 3e-4 (not 1e-4),
+# an exponential moving average of the weights, mirrored copies in every epoch. PilotNet gets
+# the same augmentation and averaging, so the comparison stays fair.
+DS_RECIPE = TrainConfig(epochs=25, lr=3e-4, mirror="mix", ema=0.99)
+PILOTNET_RECIPE = TrainConfig(epochs=20, lr=3e-4, frame_batch=32, mirror="mix", ema=0.99)
+SIM_DS_RECIPE = TrainConfig(epochs=8, lr=3e-4, ema=0.99)
+SIM_PILOTNET_RECIPE = TrainConfig(epochs=8, lr=3e-4, frame_batch=32, ema=0.99)
 
 
 @dataclass
@@ -84,11 +92,11 @@ HMB3_ENTRIES = [
 
 
 SIM_ENTRIES = [
-    Entry("PilotNet", "pilotnet", recipe=PILOTNET_RECIPE),
-    Entry("deep_steering", release="deep_steering_sim.pt"),
-    Entry("deep_steering no_residual", ablation="no_residual"),
-    Entry("deep_steering no_feedback", ablation="no_feedback"),
-    Entry("deep_steering no_convlstm", ablation="no_convlstm"),
+    Entry("PilotNet", "pilotnet", recipe=SIM_PILOTNET_RECIPE),
+    Entry("deep_steering", recipe=SIM_DS_RECIPE, release="deep_steering_sim.pt"),
+    Entry("deep_steering no_residual", ablation="no_residual", recipe=SIM_DS_RECIPE),
+    Entry("deep_steering no_feedback", ablation="no_feedback", recipe=SIM_DS_RECIPE),
+    Entry("deep_steering no_convlstm", ablation="no_convlstm", recipe=SIM_DS_RECIPE),
 ]
 
 
@@ -99,22 +107,48 @@ class Trained:
     summary: dict[str, Any]
     seconds: float
     params: int
+    recipe: TrainConfig | None = None   # as run (--epochs may override the entry's)
 
 
-def _train_all(entries: list[Entry], base: TrainRequest, out: Path, epochs: int | None
-               ) -> list[Trained]:
-    done = []
-    for e in entries:
-        recipe = replace(e.recipe, epochs=epochs) if epochs else e.recipe
-        req = replace(base, model=e.model, ablation=e.ablation, recipe=recipe,
-                      out=out / e.name.replace(" ", "_"))
-        shutil.rmtree(req.out, ignore_errors=True)
-        start = time.monotonic()
-        log.info("training %s", e.name)
-        summary = train(req)
-        model, _ = load_model(summary["best"])
-        done.append(Trained(e, Path(summary["best"]), summary, time.monotonic() - start,
-                            sum(p.numel() for p in model.parameters())))
+def _train_one(req: TrainRequest, threads: int, reuse: bool
+               ) -> tuple[dict[str, Any], float, int]:
+    """One entry, in a worker process: (summary, seconds, parameter count).
+
+    ``reuse``: an entry already trained in ``req.out`` (its run.json exists) is not trained
+    again, so the evaluation and documents can be remade without hours of training.
+    """
+    torch.set_num_threads(threads)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    record = req.out / "run.json"
+    if reuse and record.is_file():
+        done = json.loads(record.read_text())
+        return done["summary"], done["seconds"], done["params"]
+    shutil.rmtree(req.out, ignore_errors=True)
+    start = time.monotonic()
+    summary = train(req)
+    model, _ = load_model(summary["best"])
+    params = sum(p.numel() for p in model.parameters())
+    seconds = time.monotonic() - start
+    record.write_text(json.dumps({"summary": summary, "seconds": seconds, "params": params}))
+    return summary, seconds, params
+
+
+def _train_all(entries: list[Entry], base: TrainRequest, out: Path, epochs: int | None,
+               jobs: int, reuse: bool = False) -> list[Trained]:
+    """Train every entry, ``jobs`` at a time in separate processes with one torch thread
+    each when jobs > 1 (on a small shared machine that beats one process with many threads)."""
+    reqs = [replace(base, model=e.model, ablation=e.ablation,
+                    recipe=replace(e.recipe, epochs=epochs) if epochs else e.recipe,
+                    out=out / e.name.replace(" ", "_")) for e in entries]
+    threads = 1 if jobs > 1 else torch.get_num_threads()
+    ctx = multiprocessing.get_context("spawn")  # no forked OpenMP state in the workers
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = [pool.submit(_train_one, req, threads, reuse) for req in reqs]
+        done = []
+        for e, req, fut in zip(entries, reqs, futures, strict=True):
+            summary, seconds, params = fut.result()
+            log.info("trained %s: best validation RMSE %.4f", e.name, summary["best_val_rmse"])
+            done.append(Trained(e, req.out / "best.pt", summary, seconds, params, req.recipe))
     return done
 
 
@@ -188,9 +222,9 @@ def _figure(path: Path, preds: dict[str, list[np.ndarray]], seqs, names: list[st
 
 def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], test: list[str],
               out: Path, doc: Path, command: str, notes: list[str], release: bool,
-              epochs: int | None = None) -> list[EvalRow]:
+              epochs: int | None = None, jobs: int = 1, reuse: bool = False) -> list[EvalRow]:
     """Train ``entries``, evaluate them (on ``test`` or the split's validation part), document."""
-    trained = _train_all(entries, base, out, epochs)
+    trained = _train_all(entries, base, out, epochs, jobs, reuse)
     hold_oracle = base.feedback != "measured"
     rows, preds, seqs = _evaluate(trained, test, base, hold_oracle)
     fig = doc.parent / f"results_{key}.png"
@@ -224,7 +258,11 @@ def _parser() -> argparse.ArgumentParser:
         q.add_argument("--only", action="append", help="train only these entries (by name)")
         q.add_argument("--release", action="store_true",
                        help="copy the released checkpoints to models/ with model cards")
-        q.add_argument("--threads", type=int, default=None)
+        q.add_argument("--threads", type=int, default=None, help="torch threads (jobs=1)")
+        q.add_argument("--reuse", action="store_true",
+                       help="do not retrain entries already trained in the run folder")
+        q.add_argument("--jobs", type=int, default=2,
+                       help="entries trained in parallel, one torch thread each (default 2)")
     return p
 
 
@@ -250,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         entries = [e for e in entries if e.name in args.only]
     rows = run_suite(key, title, base, entries, test, out, args.doc, command, notes,
-                     args.release, args.epochs)
+                     args.release, args.epochs, args.jobs, args.reuse)
     sys.stdout.write(rows_to_markdown(rows))
     return 0
 

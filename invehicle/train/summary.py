@@ -68,7 +68,8 @@ def evaluate_checkpoint(path: Path, specs: list[str],
         t_s = np.concatenate([(s.times_ns - t0) / 1e9 for s in seqs])
         shown = {path.stem: np.concatenate(preds[path.stem])[:, 2]}
         out_plot = plot_angle_curve(plot, t_s, truth, shown,
-                                    f"{path.name} on {', '.join(specs)} ({used} feedback)")
+                                    f"{path.name} on {', '.join(specs)} "
+                                    f"({'no' if used == 'none' else used} feedback)")
     head = (f"`{path}` ({ckpt.kind}, feedback {used}) on {', '.join(specs)}: "
             f"{rows[0].frames} frames; {meta['date']}, {meta['machine']}\n\n")
     return CheckpointEval(rows, rows_to_json(rows, **meta), head + rows_to_markdown(rows),

@@ -1,0 +1,75 @@
+"""ONNX export of the streaming step: onnxruntime equals PyTorch within 1e-4."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from invehicle.cli import main
+from invehicle.model.checkpoint import save_checkpoint
+from invehicle.model.deep_steering import DeepSteering
+from invehicle.model.export import check_onnx, export_checkpoint
+from invehicle.model.norm import Normaliser
+from invehicle.model.pilotnet import PilotNet
+from invehicle.model.preprocess import to_tensor
+from invehicle.model.streaming import StreamingPredictor, preprocess_of
+
+from .helpers import tiny_config
+
+NORM = Normaliser((8.0, 0.5, 0.02), (3.0, 2.0, 0.3), (True, True, True))
+
+
+@pytest.mark.parametrize("ablation", [None, "no_convlstm"])
+def test_onnx_step_parity(tmp_path: Path, ablation: str | None) -> None:
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "m.pt", DeepSteering(tiny_config(ablation=ablation)),
+                           NORM)
+    onnx_path = export_checkpoint(ckpt, tmp_path / "m.onnx")
+    assert check_onnx(ckpt, onnx_path, seeds=3) < 1e-4
+
+
+def test_onnx_streams_a_drive_like_the_predictor(tmp_path: Path) -> None:
+    """Feeding outputs back as inputs frame by frame reproduces StreamingPredictor."""
+    torch.manual_seed(1)
+    model = DeepSteering(tiny_config()).eval()
+    ckpt = save_checkpoint(tmp_path / "m.pt", model, NORM)
+    session = ort.InferenceSession(str(export_checkpoint(ckpt, tmp_path / "m.onnx")),
+                                   providers=["CPUExecutionProvider"])
+    predictor = StreamingPredictor(model, NORM)
+    step = predictor._step
+    feeds = {f"cache{i}": c.numpy() for i, c in enumerate(step.initial_caches(step.mean))}
+    s = model.initial_state(1)
+    feeds.update(conv_h=s.conv_h.numpy(), conv_c=s.conv_c.numpy(), lstm_h=s.lstm_h.numpy(),
+                 lstm_c=s.lstm_c.numpy(), y_prev=s.y.numpy())
+    rng = np.random.default_rng(0)
+    prev, valid = np.zeros((1, 3), np.float32), np.zeros((1, 1), bool)
+    out_names = [o.name for o in session.get_outputs()]
+    for k in range(20):
+        image = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+        state = (9.0 + k * 0.1, 0.2, 0.01 * k)
+        want = predictor.step(image, state)
+        frame = to_tensor(preprocess_of(model).apply(image))[None].numpy()
+        got = dict(zip(out_names, session.run(None, {"frame": frame, "prev_state": prev,
+                                                     "prev_valid": valid, **feeds}),
+                       strict=True))
+        ready = k + 1 >= model.config.receptive_frames
+        for name in feeds:
+            if ready or name.startswith("cache"):   # warm-up: keep only the caches
+                feeds[name] = got[f"{name}_out"]
+        prev, valid = np.array([state], np.float32), np.ones((1, 1), bool)
+        if ready:
+            np.testing.assert_allclose(got["state"][0, 2], want.angle_rad, atol=1e-4)
+            np.testing.assert_allclose(got["state"][0, 0], want.speed_mps, atol=1e-4)
+
+
+def test_pilotnet_and_cli(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    torch.manual_seed(0)
+    ckpt = save_checkpoint(tmp_path / "p.pt", PilotNet(), NORM)
+    assert main(["export", "--checkpoint", str(ckpt)]) == 0
+    assert (tmp_path / "p.onnx").is_file()
+    assert "max |diff|" in capsys.readouterr().err
+    assert check_onnx(ckpt, tmp_path / "p.onnx") < 1e-4

@@ -1,0 +1,145 @@
+"""Per-frame cost of Deep Steering: streaming (cached ST-Conv slices) vs full-clip recomputation.
+
+For each preset, feeds the same random 640x480 BGR frames (the camera's native size, so the
+crop/resize is included) one at a time to
+
+* ``StreamingPredictor``: the newest temporal slice of every ST-Conv layer, recurrences stepped;
+* ``ClipRecomputePredictor``: the ST-Conv stack re-run over the last 15-frame clip per frame
+  (what a runtime without the cache would do), recurrences stepped the same way;
+
+after the warm-up frames, and reports per-frame latency (mean, p50, p99), frames/s and the
+ratio of the medians (the means are shown too; on a shared machine they carry other processes'
+bursts). Both give the same outputs (tests/model/test_streaming.py). Parameter counts and FLOPs
+per frame come from ``torch.utils.flop_counter.FlopCounterMode`` (2 x multiply-accumulates of
+convolutions and matrix products; element-wise work is not counted).
+
+    .venv/bin/python tools/bench/model.py [--frames N] [--threads T] [--presets cpu,paper] [--json]
+
+With ``--json`` the last line of stdout is one JSON object (``streaming_speedup_cpu`` is the
+cpu preset's ratio on this machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from invehicle.model.config import preset
+from invehicle.model.deep_steering import DeepSteering
+from invehicle.model.norm import Normaliser
+from invehicle.model.pilotnet import PilotNet
+from invehicle.model.streaming import ClipRecomputePredictor, StreamingPredictor
+
+NORM = Normaliser((10.0, 0.0, 0.0), (5.0, 1.0, 0.2), (True, True, True))
+
+
+def _latencies(predictor, frames: list[np.ndarray], warmup: int) -> list[float]:
+    out = []
+    for k, image in enumerate(frames):
+        start = time.perf_counter()
+        predictor.step(image, (10.0, 0.1, 0.01))
+        if k >= warmup:
+            out.append(time.perf_counter() - start)
+    return out
+
+
+def _flops_per_frame(predictor, image: np.ndarray) -> int:
+    """FLOPs of one steady-state step (the predictor is already warm)."""
+    with FlopCounterMode(display=False) as counter:
+        predictor.step(image, (10.0, 0.1, 0.01))
+    return int(counter.get_total_flops())
+
+
+def _stats(lat: list[float]) -> dict[str, float]:
+    ms = sorted(v * 1e3 for v in lat)
+    return {"mean_ms": statistics.fmean(ms), "p50_ms": ms[len(ms) // 2],
+            "p99_ms": ms[min(len(ms) - 1, int(round(0.99 * (len(ms) - 1))))],
+            "fps": 1e3 / statistics.fmean(ms)}
+
+
+def bench_preset(name: str, n_frames: int, seed: int = 0) -> dict:
+    torch.manual_seed(seed)
+    model = DeepSteering(preset(name, feedback_mode="measured")).eval()
+    rng = np.random.default_rng(seed)
+    frames = [rng.integers(0, 256, (480, 640, 3), dtype=np.uint8) for _ in range(n_frames)]
+    warm = model.config.clip_frames
+    result = {"preset": name, "params": sum(p.numel() for p in model.parameters()),
+              "input": f"{model.config.width}x{model.config.height}",
+              "receptive_frames": model.config.receptive_frames}
+    for label, cls in (("streaming", StreamingPredictor), ("full_clip", ClipRecomputePredictor)):
+        predictor = cls(model, NORM)
+        result[label] = _stats(_latencies(predictor, frames, warm))
+        result[label]["gflops_per_frame"] = _flops_per_frame(predictor, frames[0]) / 1e9
+    # medians: on a shared 2-core machine the means carry other processes' bursts
+    result["speedup"] = result["full_clip"]["p50_ms"] / result["streaming"]["p50_ms"]
+    result["speedup_mean"] = result["full_clip"]["mean_ms"] / result["streaming"]["mean_ms"]
+    return result
+
+
+def bench_pilotnet(n_frames: int) -> dict:
+    model = PilotNet().eval()
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (480, 640, 3), dtype=np.uint8) for _ in range(n_frames)]
+    predictor = StreamingPredictor(model, NORM)
+    out = {"preset": "pilotnet", "params": sum(p.numel() for p in model.parameters()),
+           "input": "200x66", "streaming": _stats(_latencies(predictor, frames, 3))}
+    out["streaming"]["gflops_per_frame"] = _flops_per_frame(predictor, frames[0]) / 1e9
+    return out
+
+
+def _table(results: list[dict]) -> str:
+    lines = ["| model | input | params | mode | GFLOP/frame | mean ms | p50 ms | p99 ms | "
+             "frames/s | speedup (p50) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        for mode in ("streaming", "full_clip"):
+            if mode not in r:
+                continue
+            s = r[mode]
+            speed = f"{r['speedup']:.1f}x" if mode == "streaming" and "speedup" in r else ""
+            lines.append(f"| {r['preset']} | {r['input']} | {r['params'] / 1e6:.2f}M | {mode} | "
+                         f"{s['gflops_per_frame']:.3f} | {s['mean_ms']:.2f} | {s['p50_ms']:.2f} | "
+                         f"{s['p99_ms']:.2f} | {s['fps']:.1f} | {speed} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--frames", type=int, default=120, help="frames per run for the cpu preset "
+                   "(the paper preset and PilotNet use fewer)")
+    p.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--presets", default="cpu,paper")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    results = []
+    for name in args.presets.split(","):
+        n = args.frames if name == "cpu" else max(25, args.frames // 5)
+        results.append(bench_preset(name, n))
+    results.append(bench_pilotnet(max(20, args.frames // 2)))
+    machine = (f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+               f"{args.threads} torch thread(s), load average {os.getloadavg()[0]:.1f}")
+    print(f"# Deep Steering per-frame cost, {datetime.date.today()}, {machine}")
+    print(_table(results))
+    if args.json:
+        summary = {"machine": machine, "threads": args.threads, "results": results}
+        for r in results:
+            if "speedup" in r:
+                summary[f"streaming_speedup_{r['preset']}"] = round(r["speedup"], 2)
+                summary[f"streaming_fps_{r['preset']}"] = round(r["streaming"]["fps"], 1)
+                summary[f"streaming_p99_ms_{r['preset']}"] = round(r["streaming"]["p99_ms"], 2)
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
