@@ -70,7 +70,7 @@ class GroundPainter:
         dist = fwd[:, fwd.shape[1] // 2].astype(np.float64)
         foot = np.abs(np.gradient(dist))  # metres of road per (half-resolution) row
         level = np.clip(np.floor(np.log2(np.maximum(foot, 1e-6) / _TEXEL_M)), 0, _LEVELS - 1)
-        level = np.minimum.accumulate(level[::-1])[::-1].astype(int)  # never finer farther up
+        level = np.maximum.accumulate(level[::-1])[::-1].astype(int)  # never finer farther up
         bands = []
         start, rows = 0, len(dist)
         for r in range(1, rows + 1):
@@ -275,8 +275,9 @@ class GroundPainter:
             oy = (pose.y / res) % size
             mu = cv2.addWeighted(fwd, c, left, -s, ox)
             mv = cv2.addWeighted(fwd, s, left, c, oy)
-            out[r0:r1] = cv2.remap(self._tiles[level], mu, mv, cv2.INTER_LINEAR,
-                                   borderMode=cv2.BORDER_WRAP)
+            # far bands sample blurred mip levels: nearest is as good there and cheaper
+            interp = cv2.INTER_LINEAR if level < 2 else cv2.INTER_NEAREST
+            out[r0:r1] = cv2.remap(self._tiles[level], mu, mv, interp, borderMode=cv2.BORDER_WRAP)
         return cv2.resize(out, (self.cam.width, self.rows), interpolation=cv2.INTER_LINEAR)
 
     def _haze(self, light: Light) -> tuple[np.ndarray, np.ndarray]:

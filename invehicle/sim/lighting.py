@@ -134,7 +134,7 @@ def _keyframe(rng: np.random.Generator, kind: str, azimuth: float) -> dict[str, 
                     ambient=rng.uniform(0.65, 0.8), dusk=0.0, haze=rng.uniform(0.4, 0.9),
                     sun_az=azimuth)
     return dict(sun_elev=rng.uniform(-6, 1), sun=rng.uniform(0.0, 0.1),
-                ambient=rng.uniform(0.16, 0.3), dusk=rng.uniform(0.7, 1.0),
+                ambient=rng.uniform(0.12, 0.26), dusk=rng.uniform(0.7, 1.0),
                 haze=rng.uniform(0.3, 0.7), sun_az=azimuth)
 
 
@@ -176,8 +176,10 @@ class AutoExposure:
     """A camera's exposure control: gain follows the scene brightness with a lag.
 
     The lag is what makes tunnel entries dark and exits blinding for a moment, as on a real
-    camera. ``update`` takes the estimated scene brightness (fraction of daylight) and the
-    time step; ``gain`` multiplies the rendered image.
+    camera. In dim light the camera runs out of exposure time and gain before it can make the
+    picture as bright as by day, so dusk and tunnels stay darker than noon (the aimed-for
+    level falls off below a brightness of 0.55). ``update`` takes the estimated scene
+    brightness (fraction of daylight) and the time step; ``gain`` multiplies the image.
     """
 
     def __init__(self, target: float = 0.9, tau_s: float = 0.6,
@@ -186,7 +188,9 @@ class AutoExposure:
         self.gain: float | None = None
 
     def update(self, brightness: float, dt: float) -> float:
-        want = min(max(self.target / max(brightness, 1e-3), self.limits[0]), self.limits[1])
+        b = max(brightness, 1e-3)
+        aim = self.target * min(1.0, b / 0.55) ** 0.8
+        want = min(max(aim / b, self.limits[0]), self.limits[1])
         if self.gain is None:
             self.gain = want
         else:

@@ -60,18 +60,26 @@ class Renderer:
         self.structures = StructurePainter(self.cam, scene)
         rng = np.random.default_rng([scene.seed, 42])
         h, w = calib.height, calib.width
-        noise = rng.normal(0.0, 2.2, (h + 16, w + 16, 3))
-        self._noise_pos = np.clip(noise, 0, 255).astype(np.uint8)
-        self._noise_neg = np.clip(-noise, 0, 255).astype(np.uint8)
-        self._vignette = self._make_vignette()
+        self._lens = self._make_lens(rng)
+        dark = rng.normal(0.0, 2.5, (h + 16, w + 16, 3))  # read noise, visible in the dark
+        self._noise_pos = np.clip(dark, 0, 255).astype(np.uint8)
+        self._noise_neg = np.clip(-dark, 0, 255).astype(np.uint8)
         self._sprites: dict[int, np.ndarray] = {}
 
-    def _make_vignette(self) -> np.ndarray:
-        h, w = self.calib.height, self.calib.width
+    _LENS_ONE = 200.0  # lens-image value of a factor 1.0 (headroom for noise above it)
+
+    def _make_lens(self, rng: np.random.Generator, count: int = 6) -> list[np.ndarray]:
+        """Vignetting times per-pixel photo-response noise (1.5%), in ``count`` variants: one
+        multiply per frame gives exposure, vignette and sensor grain together."""
+        h, w = self.calib.height + 16, self.calib.width + 16
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
-        fall = np.clip(1.0 - 0.14 * r2, 0.0, 1.0) * 255.0
-        return cv2.merge([fall.astype(np.uint8)] * 3)
+        fall = np.clip(1.0 - 0.14 * r2, 0.0, 1.0)[..., None]
+        out = []
+        for _ in range(count):
+            grain = 1.0 + rng.normal(0.0, 0.015, (h, w, 3))
+            out.append(np.clip(fall * grain * self._LENS_ONE, 0, 255).astype(np.uint8))
+        return out
 
     def render(self, state: FrameState) -> np.ndarray:
         """The frame for ``state``: HxWx3 uint8 BGR at the calibrated size."""
@@ -94,11 +102,9 @@ class Renderer:
         drawables.sort(key=lambda item: -item[0])
         for _, draw in drawables:
             draw(img)
-        # exposure gain and lens vignetting in one pass
-        cv2.multiply(img, self._vignette, dst=img, scale=state.exposure / 255.0)
+        self._expose(img, state.index, state.exposure)
         self._glows(img, self.vehicles.glows)
         self._glare(img, pose.yaw, light, inside)
-        self._sensor_noise(img, state.index, state.exposure)
         return img
 
     def _car_shade(self, light: Light):
@@ -159,11 +165,14 @@ class Renderer:
             gu, gv = cx + (cx - u) * k, cy + (cy - v) * k
             self._add_glow(img, gu, gv, size * w, (120.0, 200.0, 140.0), 0.35 * strength)
 
-    def _sensor_noise(self, img: np.ndarray, index: int, gain: float) -> None:
+    def _expose(self, img: np.ndarray, index: int, gain: float) -> None:
+        """Exposure gain, vignetting and sensor noise; the noise pattern is seeded by the
+        frame index (frames stay a pure function of their state)."""
         rng = np.random.default_rng([self.scene.seed, 43, index])
-        oy, ox = (int(v) for v in rng.integers(0, 16, 2))
+        k, oy, ox = (int(v) for v in rng.integers(0, (len(self._lens), 16, 16)))
         h, w = img.shape[:2]
-        repeats = 1 + int(gain > 1.8) + int(gain > 2.8)
-        for _ in range(repeats):
+        cv2.multiply(img, self._lens[k][oy:oy + h, ox:ox + w], dst=img,
+                     scale=gain / self._LENS_ONE)
+        if gain > 1.6:  # high gain in the dark: read noise shows
             cv2.add(img, self._noise_pos[oy:oy + h, ox:ox + w], dst=img)
             cv2.subtract(img, self._noise_neg[oy:oy + h, ox:ox + w], dst=img)

@@ -74,16 +74,20 @@ class ShadowCaster:
         r, z, shift = r[near_road][:, None], z[near_road][:, None], shift[near_road][:, None]
         fx, fy = t["x"][keep][:, None], t["y"][keep][:, None]
         cx, cy = fx + ax * shift, fy + ay * shift
-        # a crown's shadow is three overlapping blobs (seeded by the tree's shade value)
+        # a crown's shadow is three overlapping blobs (seeded by the tree's shade value),
+        # projected together: rows are (tree, blob)
         jitter = t["shade"][keep][:, None]
+        xs, ys = [], []
         for k, (da, db, scale) in enumerate(((0.0, 0.0, 1.0), (0.45, 0.35, 0.7),
                                               (-0.4, -0.4, 0.65))):
             sa = da * r * stretch * (0.5 + jitter)
             sb = db * r * (1.5 - jitter) * (1 if k % 2 else -1)
             a = np.cos(_CIRCLE)[None, :] * r * stretch * scale + sa  # along the sun direction
             b = np.sin(_CIRCLE)[None, :] * r * scale + sb
-            for poly in self.cam.polygons(pose, cx + a * ax - b * ay, cy + a * ay + b * ax, 0.0):
-                out.append((poly, level))
+            xs.append(cx + a * ax - b * ay)
+            ys.append(cy + a * ay + b * ax)
+        for poly in self.cam.polygons(pose, np.concatenate(xs), np.concatenate(ys), 0.0):
+            out.append((poly, level))
         w = 0.15  # the trunk's thin shadow from its foot to the crown's
         qx = np.concatenate([fx - ay * w, cx - ay * w, cx + ay * w, fx + ay * w], axis=1)
         qy = np.concatenate([fy + ax * w, cy + ax * w, cy - ax * w, fy - ax * w], axis=1)
@@ -128,7 +132,7 @@ class ShadowCaster:
             fy = np.array([hw, hw, -hw, -hw])
             x = car.x + fx * c - fy * s
             y = car.y + fx * s + fy * c
-            if crisp:
+            if crisp and (car.x - pose.x) ** 2 + (car.y - pose.y) ** 2 < 90.0 ** 2:
                 reach = min(car.height * 0.6 / math.tan(light.sun_elev), 12.0)
                 ax, ay = -math.cos(light.sun_az) * reach, -math.sin(light.sun_az) * reach
                 self._add(out, pose, *_hull(np.concatenate([x, x + ax]),

@@ -58,7 +58,7 @@ class Panorama:
     def _cloud_alpha(self, rng: np.random.Generator) -> np.ndarray:
         """Cloud cover (0..0.85 opacity) at half resolution, closing on itself at 360 deg."""
         cover = rng.uniform(0.0, 0.8)
-        field = periodic_noise(rng, (self.half[0], self.half[1]), 1.6, aspect=0.35)
+        field = periodic_noise(rng, (self.half[0], self.half[1]), 1.6, aspect=3.0)
         field = 0.5 + 0.22 * field  # roughly 0..1
         alpha = np.clip((field - (1.0 - cover)) * 3.0, 0.0, 0.85)
         rows = np.linspace(0.35, 1.0, self.half[0])[:, None]  # thinner towards the horizon

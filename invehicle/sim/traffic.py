@@ -61,7 +61,7 @@ class Traffic:
     def __init__(self, rng: np.random.Generator, road: Road, layout: RoadLayout,
                  density: float | None = None) -> None:
         self.rng, self.road, self.layout = rng, road, layout
-        self.density = float(rng.uniform(0.3, 1.3)) if density is None else density
+        self.density = float(rng.uniform(0.4, 1.5)) if density is None else density
         self.cars: list[Car] = []
         ours = [layout.lane_centre(i) for i in range(layout.lanes_ours)]
         self.our_lanes = ours
@@ -106,10 +106,10 @@ class Traffic:
     def _spawn_new(self, dt: float, ego_s: float, ego_v: float) -> None:
         rate = self.density * dt
         for lane in self.oncoming_lanes:
-            if self.rng.random() < rate / 9.0 and self._clear(ego_s + 450.0, lane, 60.0):
+            if self.rng.random() < rate / 6.0 and self._clear(ego_s + 450.0, lane, 60.0):
                 self._spawn(ego_s + 450.0, lane, -1, ego_v)
         for lane in self.our_lanes:
-            if self.rng.random() < rate / 40.0 and self._clear(ego_s + 300.0, lane, 90.0):
+            if self.rng.random() < rate / 25.0 and self._clear(ego_s + 300.0, lane, 90.0):
                 self._spawn(ego_s + 300.0, lane, 1, ego_v)
             ego_lane = abs(lane - self.layout.ego_offset) < 0.1
             if (not ego_lane and self.rng.random() < rate / 30.0
