@@ -108,9 +108,13 @@ class LogPlayer:
         self._stopped = True
 
     def run(self, on_sent: Callable[[ReplayStats], None] | None = None,
-            every: int = 500) -> ReplayStats:
-        """Play until the log ends (or forever with ``loop``, until :meth:`stop`)."""
-        t_start = self._t_first = self.clock()
+            every: int = 500, start: float | None = None) -> ReplayStats:
+        """Play until the log ends (or forever with ``loop``, until :meth:`stop`).
+
+        ``start``: the clock time the first frame is due (default: now), so another stream
+        (a drive's camera frames) can be scheduled on the same time base.
+        """
+        t_start = self._t_first = self.clock() if start is None else start
         while not self._stopped:
             t_end = self._pass(t_start, on_sent, every)
             self.stats.passes += 1

@@ -1,4 +1,5 @@
-"""``invehicle replay LOG --bus SPEC``: play a CAN log onto a bus on its original timing."""
+"""``invehicle replay LOG --bus SPEC``: play a CAN log onto a bus on its original timing;
+``invehicle replay DRIVE --bus SPEC --camera-out SPEC``: a drive folder, CAN and frames."""
 
 from __future__ import annotations
 
@@ -18,14 +19,21 @@ def add_subparser(subparsers) -> None:
         description="Send every frame of LOG at its logged time (absolute deadlines: no drift "
                     "over minutes); progress on stderr. --map BUSCHANNEL=LOGCHANNEL "
                     "(canplayer's rule, repeatable) sends frames logged on LOGCHANNEL to "
-                    "channel BUSCHANNEL of the --bus interface and drops unmapped channels.")
-    parser.add_argument("log", help="candump .log (or .log.gz), .asc, .blf, ... (python-can)")
+                    "channel BUSCHANNEL of the --bus interface and drops unmapped channels. "
+                    "A drive folder (drive.toml, can.log, frames/) plays its CAN log and its "
+                    "frames (on --camera-out) on one timeline re-timed to now, so 'invehicle "
+                    "run' sees a live car; frame capture times are sent on the CAN clock.")
+    parser.add_argument("log", help="candump .log (or .log.gz), .asc, .blf, ... (python-can), "
+                                    "or a drive folder")
     add_bus_option(parser)
     parser.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
                         help="playback speed factor (default 1.0; 2 = twice as fast)")
     parser.add_argument("--loop", action="store_true", help="start over at the end, forever")
     parser.add_argument("--map", action="append", default=[], metavar="BUSCHANNEL=LOGCHANNEL",
                         help="e.g. vcan0=can0 (repeatable)")
+    parser.add_argument("--camera-out", metavar="SPEC",
+                        help="drive folders: camera stream to publish the frames on, e.g. "
+                             "zmq:tcp://127.0.0.1:5560")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -38,15 +46,44 @@ def run(args: argparse.Namespace) -> int:
 
 
 def replay_drive(path: Path, args: argparse.Namespace) -> int:
-    """A drive folder (drive.toml, can.log, frames/): CAN and camera on one timeline.
+    """A drive folder (drive.toml, can.log, frames/): CAN and camera on one timeline, re-timed
+    to now, so ``invehicle run`` sees a live car (see invehicle/runtime/drive_replay.py)."""
+    from ..bus.spec import open_bus
+    from ..camera.stream import FramePublisher
+    from ..data.drive import open_drive
+    from ..runtime.drive_replay import DriveReplayer
 
-    Playing the camera stream beside the CAN log belongs to the runtime; until that lands a
-    folder is refused with a pointer to its can.log.
-    """
-    hint = f"; to play only its CAN traffic give {path / 'can.log'}" \
-        if (path / "drive.toml").is_file() else ""
-    raise ConfigError(f"{path}: is a directory; replaying a drive folder (CAN log and camera "
-                      f"frames together) is not available yet{hint}")
+    if args.loop or args.map:
+        raise ConfigError(f"{path}: --loop and --map apply to log files, not drive folders")
+    if not args.camera_out:
+        raise ConfigError(f"{path}: a drive folder needs --camera-out SPEC for its frames "
+                          "(e.g. zmq:tcp://127.0.0.1:5560); to play only its CAN traffic "
+                          f"give {path / 'can.log'}")
+    drive = open_drive(path)
+    camera = FramePublisher(args.camera_out)
+    bus = None
+    try:
+        bus = open_bus(args.bus)
+        replayer = DriveReplayer(drive, bus, camera, speed=args.speed)
+        if not args.quiet:
+            print(f"replaying {path}: {len(replayer.frames)} frames on {args.camera_out}, "
+                  f"can.log on {args.bus}, speed {args.speed:g}", file=sys.stderr, flush=True)
+        try:
+            stats = replayer.run()
+        except KeyboardInterrupt:
+            replayer.stop()
+            stats = replayer.stats
+    finally:
+        camera.close()
+        if bus is not None:
+            bus.shutdown()
+    can_stats = stats.can
+    print(f"replayed {can_stats.sent} CAN frames and {stats.frames_sent} camera frames in "
+          f"{can_stats.wall_s:.2f} s (speed {args.speed:g}, drive moved by {stats.shift_s:+.3f} "
+          f"s); CAN max lateness {can_stats.max_late_s * 1e3:.2f} ms, {can_stats.send_errors} "
+          f"send errors; camera max lateness {stats.frame_max_late_s * 1e3:.2f} ms, "
+          f"{stats.frames_unreadable} unreadable frames", file=sys.stderr)
+    return 1 if can_stats.send_errors and not can_stats.sent else 0
 
 
 def replay_log(path: Path, args: argparse.Namespace) -> int:
