@@ -29,6 +29,9 @@ class ModelConfig:
     ST-Conv layer, all with valid padding, so time shrinks by ``temporal_kernel - 1`` per layer.
     ``crop_top``/``crop_bottom`` are fractions of the source image removed before resizing to
     ``width`` x ``height`` (the paper's "top crop" reduction; the sky carries no steering cue).
+    ``delta_output`` (not in the paper): the final FC predicts the change from the fed-back
+    state, ``y_t = y_{t-1} + FC(...)``, so holding the measured state is the default and the
+    output is not bounded by what the LSTM saw in training (used for measured feedback).
     """
 
     preset: str = "cpu"
@@ -49,6 +52,7 @@ class ModelConfig:
     feedback: bool = True
     convlstm: bool = True
     feedback_mode: str = "autoregressive"
+    delta_output: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "layers", tuple(tuple(int(v) for v in layer)
@@ -75,6 +79,8 @@ class ModelConfig:
         if min(min(s) for s in sizes) < 1:
             raise ModelError(f"model config: input {self.width}x{self.height} is too small for "
                              f"the ST-Conv layers (sizes {sizes})")
+        if self.delta_output and not self.feedback:
+            raise ModelError("model config: delta_output needs the state feedback")
         if self.convlstm_kernel % 2 != 1:
             raise ModelError("model config: convlstm_kernel must be odd ('same' padding)")
 
@@ -129,9 +135,9 @@ PRESETS: dict[str, ModelConfig] = {
 }
 
 # Ablation name -> the switch it turns off (the paper's three ablation rows).
-ABLATIONS: dict[str, dict[str, bool]] = {
+ABLATIONS: dict[str, dict[str, bool]] = {  # no_feedback also drops delta_output (needs it)
     "no_residual": {"residual": False},
-    "no_feedback": {"feedback": False},
+    "no_feedback": {"feedback": False, "delta_output": False},
     "no_convlstm": {"convlstm": False},
 }
 

@@ -128,6 +128,8 @@ class DeepSteering(nn.Module):
             prev = prev * self.feedback_mask
             h, c = self.lstm(torch.cat([feature, prev], dim=1), (h, c))
             y = self.head(torch.cat([feature, h, prev], dim=1))
+            if self.config.delta_output:
+                y = y + prev
         else:
             h, c = self.lstm(feature, (h, c))
             y = self.head(torch.cat([feature, h], dim=1))

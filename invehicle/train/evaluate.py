@@ -23,6 +23,7 @@ from torch import nn
 
 from ..data.clips import Sequence
 from ..errors import DataError
+from ..model.baselines import BASELINES
 from ..model.config import FIELDS
 from ..model.deep_steering import DeepSteering
 from ..model.norm import Normaliser
@@ -71,11 +72,7 @@ def predict_sequence(m: ModelUnderTest, seq: Sequence) -> np.ndarray:
 def baseline_predictions(seq: Sequence, train_mean: tuple[float, float, float]
                          ) -> dict[str, np.ndarray]:
     """Zero, Mean (training mean) and Hold (previous true value) for every field."""
-    hold = np.full_like(seq.labels, np.nan)
-    hold[1:] = seq.labels[:-1]
-    return {"Zero": np.zeros_like(seq.labels),
-            "Mean": np.broadcast_to(np.asarray(train_mean), seq.labels.shape).copy(),
-            "Hold": hold}
+    return {name: fn(seq.labels, train_mean) for name, fn in BASELINES.items()}
 
 
 def rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float | None:

@@ -85,3 +85,14 @@ def test_state_reset_zeroes_only_marked_streams() -> None:
     reset = new.reset(torch.tensor([True, False]))
     assert reset.ar.lstm_h[0].abs().sum() == 0 and reset.gt.conv_h[0].abs().sum() == 0
     assert torch.equal(reset.ar.lstm_h[1], new.ar.lstm_h[1])
+
+
+def test_baselines_are_causal() -> None:
+    import numpy as np
+
+    from invehicle.model.baselines import BASELINES
+
+    labels = np.arange(12, dtype=float).reshape(4, 3)
+    out = {k: f(labels, (1.0, 2.0, 3.0)) for k, f in BASELINES.items()}
+    assert (out["Zero"] == 0).all() and (out["Mean"][:, 2] == 3.0).all()
+    assert np.isnan(out["Hold"][0]).all() and np.array_equal(out["Hold"][1:], labels[:-1])

@@ -79,3 +79,21 @@ def test_unknown_preset_and_keys() -> None:
 def test_config_round_trip() -> None:
     cfg = preset("paper", ablation="no_convlstm", feedback_mode="measured")
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_delta_output_is_not_bounded_by_training() -> None:
+    """With delta_output the fed-back state passes straight through: an angle far outside
+    anything seen (10 std) comes out near 10 std, not squashed by the LSTM's tanh."""
+    torch.manual_seed(0)
+    model = DeepSteering(preset("cpu", delta_output=True, feedback_mode="measured")).eval()
+    cfg = model.config
+    clip = torch.zeros(1, 3, cfg.clip_frames, cfg.height, cfg.width)
+    prev = torch.zeros(1, cfg.predicted_per_clip, 3)
+    prev[..., 2] = 10.0
+    valid = torch.ones(1, cfg.predicted_per_clip, dtype=torch.bool)
+    with torch.no_grad():
+        out, _ = model(clip, None, prev, valid)
+    assert (out[0, :, 2] - 10.0).abs().max() < 2.0
+    with pytest.raises(ModelError, match="delta_output needs"):
+        ModelConfig(feedback=False, delta_output=True)
+    assert not preset("cpu", ablation="no_feedback", delta_output=True).delta_output

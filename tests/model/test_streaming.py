@@ -57,11 +57,13 @@ def _stream(predictor, images, states, given) -> tuple[np.ndarray, list[bool]]:
     return np.array(outs), ready
 
 
-@pytest.mark.parametrize("ablation", [None, *ABLATIONS])
+@pytest.mark.parametrize("ablation", [None, *ABLATIONS, "delta_output"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_streaming_equals_full_clip(ablation: str | None, seed: int) -> None:
     torch.manual_seed(seed)
-    model = DeepSteering(tiny_config(ablation=ablation)).eval()
+    cfg = tiny_config(delta_output=True) if ablation == "delta_output" else \
+        tiny_config(ablation=ablation)
+    model = DeepSteering(cfg).eval()
     images, states, given = _drive(seed, 40)
     full = _full_clip(model, images, states, given, torch.float32)
     streamed, ready = _stream(StreamingPredictor(model, NORM), images, states, given)
