@@ -154,3 +154,20 @@ def test_predict_sequence_matches_streaming(tmp_path: Path) -> None:
 def _save(tmp_path: Path, model, norm) -> Path:
     from invehicle.model.checkpoint import save_checkpoint
     return save_checkpoint(tmp_path / "m.pt", model, norm)
+
+
+def test_mirror_three_phase_schedule() -> None:
+    """original -> mirrored only -> original, as in the paper's mirroring experiment."""
+    from invehicle.train.loop import Trainer
+
+    seq = random_sequence(40, tiny_config())
+    cfg = TrainConfig(mirror="phases", mirror_phases=(2, 1, 3))
+    assert cfg.epochs == 6
+    trainer = Trainer(DeepSteering(tiny_config()), Normaliser(), [seq], [], cfg, Path("unused"))
+    phases = [trainer.epoch_data(e)[1] for e in range(6)]
+    assert phases == ["original"] * 2 + ["mirrored"] + ["original"] * 3
+    mirrored_seq = trainer.epoch_data(2)[0][0]
+    assert np.array_equal(mirrored_seq.frames, seq.frames[:, :, ::-1])
+    both = Trainer(DeepSteering(tiny_config()), Normaliser(), [seq], [],
+                   TrainConfig(mirror="mix"), Path("unused")).epoch_data(0)
+    assert both[1] == "mix" and len(both[0]) == 2
