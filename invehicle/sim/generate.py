@@ -37,7 +37,7 @@ from ..errors import ConfigError, DataError
 from ..vehicle.profile import load_profile
 from .busframes import KitStatus, steer_report, vehicle_velocity
 from .render import FrameState, Renderer
-from .sheets import contact_sheet, sheet_indices, write_map
+from .sheets import TunnelMoments, contact_sheet, sheet_indices, write_map
 from .world import SIM_DT, World
 
 __all__ = ["EPOCH_2026", "epoch_base", "GenerateResult", "generate_drive"]
@@ -180,7 +180,8 @@ class _Job:
         self.n_frames = (self.ticks + FRAME_EVERY - 1) // FRAME_EVERY
         self.base = float(epoch_base(seed))
         self.encoder = FrameEncoder(load_profile("dbw").codec(), channel="can0")
-        self.sheet_at = set(sheet_indices(self.n_frames))
+        self.sheet_at = set(sheet_indices(self.n_frames, 12))
+        self.moments = TunnelMoments(world.scene)
         self.sheet: list[tuple[np.ndarray, str]] = []
         self.progress = progress
         self.frames = 0
@@ -238,6 +239,8 @@ class _Job:
         index = k // FRAME_EVERY
         self.path_xy.append((truth.x, truth.y))
         capture_ns = int(round((t + float(rng.uniform(-2e-4, 2e-4))) * 1e9))
+        if self.moments.due(truth.s + world.vehicle.p.wheelbase_m):
+            self.sheet_at.add(index)
         if index in self.sheet_at:
             self._captions[index] = (f"{truth.t:6.1f} s  {truth.speed * 3.6:4.0f} km/h  "
                                      f"{truth.wheel_deg:+6.1f} deg")
@@ -253,7 +256,7 @@ class _Job:
         bar.update(len(chunk))
 
     def pictures(self) -> None:
-        cv2.imwrite(str(self.root / "contact_sheet.png"), contact_sheet(self.sheet))
+        cv2.imwrite(str(self.root / "contact_sheet.png"), contact_sheet(self.sheet, columns=4))
         xy = np.array(self.path_xy) if self.path_xy else np.zeros((0, 2))
         write_map(self.root / "map.png", self.world.scene, xy[:, 0], xy[:, 1], self.world.s)
         for line in (f"{self.frames} frames", f"{self.can_frames} CAN frames"):

@@ -75,6 +75,7 @@ class Plant:
         self.renderer = Renderer(self.world.scene, cfg.calib) if camera is not None else None
         self.override_torque = profile.override_torque or 2.0
         self._stop = False
+        self._takeover_requested = False
         self.counts = {"frames_published": 0, "late_ticks": 0, "resyncs": 0, "send_errors": 0,
                        "rx_frames": 0, "rx_echo": 0, "rx_other_ids": 0}
         # udp_multicast loops our own frames back on this host: recognise them by content
@@ -84,6 +85,13 @@ class Plant:
     def stop(self) -> None:
         """Ask the loop to finish after the current tick (safe from a signal handler)."""
         self._stop = True
+
+    def request_takeover(self) -> None:
+        """The human grabs the wheel at the next tick, as in an off-centre intervention (torque
+        spike above the override threshold, OVERRIDE_ACTIVE for 6 s), counted with reason
+        "driver" if the kit was engaged. For fault tests (``sim run``: SIGUSR1); safe from a
+        signal handler."""
+        self._takeover_requested = True
 
     def run(self) -> dict:
         start = time.time()
@@ -118,6 +126,10 @@ class Plant:
         kit.update(now)
         for event in kit.take_events():
             self._take_over(event.t, event.kind, runlog)
+        if self._takeover_requested:
+            self._takeover_requested = False
+            if kit.engaged:
+                self._take_over(now, "driver", runlog)
         truth = world.truth()
         if kit.engaged and abs(truth.offset) > OFF_CENTRE_M:
             self._take_over(now, "off_centre", runlog)

@@ -157,8 +157,8 @@ class Renderer:
         strength = light.sun * (0.35 + 0.65 * low) * max(0.0, 1.0 - 2.0 * off)
         if strength <= 0.02:
             return
-        self._add_glow(img, u, v, 0.22 * w, (150.0, 215.0, 255.0), strength)
-        veil = 28.0 * strength
+        self._add_glow(img, u, v, 0.2 * w, (150.0, 215.0, 255.0), 0.75 * strength)
+        veil = 18.0 * strength
         cv2.add(img, (veil * 0.9, veil, veil), dst=img)
         cx, cy = w / 2, h / 2
         for k, size in ((0.5, 0.025), (0.9, 0.05), (1.35, 0.035), (1.8, 0.08)):

@@ -141,8 +141,11 @@ class ShadowCaster:
 
     def _tunnels(self, out, pose, s_cam: float, light: Light) -> None:
         scene = self.scene
-        value = int(min(LIT, LIT * TUNNEL_LEVEL / max(light.ground_level, 1e-3)))
+        lamp = int(min(LIT, LIT * TUNNEL_LEVEL / max(light.ground_level, 1e-3)))
+        # under a bridge the sky still lights the road from both sides: a deep shadow
+        bridge = int(LIT * min(1.0, 0.6 * light.shadow_ratio + 0.05))
         for tunnel in scene.tunnels:
+            value = lamp if tunnel.kind == "tunnel" else bridge
             if tunnel.s1 < s_cam - 5.0 or tunnel.s0 > s_cam + 320.0:
                 continue
             s0, s1 = max(tunnel.s0, s_cam + 1.0), tunnel.s1

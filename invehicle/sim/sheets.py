@@ -15,7 +15,7 @@ import numpy as np
 
 from .scene import Scene
 
-__all__ = ["sheet_indices", "contact_sheet", "write_map"]
+__all__ = ["sheet_indices", "TunnelMoments", "contact_sheet", "write_map"]
 
 
 def sheet_indices(n_frames: int, count: int = 16) -> list[int]:
@@ -25,6 +25,31 @@ def sheet_indices(n_frames: int, count: int = 16) -> list[int]:
     if n_frames <= count:
         return list(range(n_frames))
     return sorted({int(round(i * (n_frames - 1) / (count - 1))) for i in range(count)})
+
+
+class TunnelMoments:
+    """Moments worth a look besides the evenly spaced frames: approaching, inside and
+    leaving the first tunnel, and passing under the first underpass (where exposure and
+    lighting change fastest); whichever of them the drive reaches."""
+
+    def __init__(self, scene: Scene) -> None:
+        marks: list[float] = []
+        tunnels = [t for t in scene.tunnels if t.kind == "tunnel"][:1]
+        unders = [t for t in scene.tunnels if t.kind == "underpass"][:1]
+        for t in tunnels:
+            marks += [t.s0 - 35.0, t.s0 + 40.0, t.s1 - 20.0, t.s1 + 12.0]
+        for t in unders:
+            marks += [t.s0 - 30.0, t.s0 + 4.0]
+        self.marks = sorted(m for m in marks if m > 0)
+        self.next = 0
+
+    def due(self, s_cam: float) -> bool:
+        """True once for each mark, at the first frame whose camera has passed it."""
+        if self.next < len(self.marks) and s_cam >= self.marks[self.next]:
+            while self.next < len(self.marks) and s_cam >= self.marks[self.next]:
+                self.next += 1
+            return True
+        return False
 
 
 def contact_sheet(tiles: Sequence[tuple[np.ndarray, str]], columns: int = 4,

@@ -62,7 +62,9 @@ class StructurePainter:
         # cross-section from the right floor edge over the ceiling to the left floor edge
         profile = [(wr, 0.0), (wr, h - 1.2), (wr + 1.4, h), (wl - 1.4, h), (wl, h - 1.2),
                    (wl, 0.0)]
-        level = TUNNEL_LEVEL * 1.3  # lamp light on the walls, a little more than on the road
+        # lamp light on a tunnel's walls (a little more than on its road); daylight bouncing
+        # in from both ends under a bridge
+        level = TUNNEL_LEVEL * 1.3 if tunnel.kind == "tunnel" else 0.55 * light.ambient
         wall = lit((165, 168, 165), level, light)
         tiles = lit((200, 210, 210), level * 1.15, light)
         ceiling = lit((100, 100, 100), level * 0.55, light)
