@@ -41,11 +41,6 @@ class Light:
         """Brightness of shadowed ground relative to sunlit ground."""
         return self.ambient / max(self.ground_level, 1e-3)
 
-    def vertical_level(self, facing: float) -> float:
-        """Light on a vertical surface whose outward normal points at world angle ``facing``."""
-        along = max(0.0, math.cos(facing - self.sun_az)) * max(0.0, math.cos(self.sun_elev))
-        return 0.85 * self.ambient + self.sun * along
-
     @cached_property
     def tint(self) -> np.ndarray:
         """BGR multipliers: warm at low sun and dusk, slightly blue when overcast."""

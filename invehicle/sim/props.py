@@ -37,8 +37,9 @@ class PropPainter:
     def __init__(self, cam: PinholeCamera, scene: Scene) -> None:
         self.cam, self.scene = cam, scene
 
-    def collect(self, pose: CameraPose, s_cam: float, light: Light, haze_m: float,
-                shade: float) -> list[Drawable]:
+    def collect(self, pose: CameraPose, s_cam: float, light: Light,
+                haze_m: float) -> list[Drawable]:
+        """Draw calls for every prop in view, tagged with their depth (m)."""
         out: list[Drawable] = []
         self._trees(out, pose, s_cam, light, haze_m)
         self._bushes(out, pose, s_cam, light, haze_m)

@@ -94,7 +94,7 @@ class Renderer:
         self.ground.draw(img, pose, s_cam, light, shadows, headlights)
         haze_m = light.haze_reach_m
         self.props.draw_guardrails(img, pose, s_cam, light, haze_m)
-        drawables = self.props.collect(pose, s_cam, light, haze_m, 1.0)
+        drawables = self.props.collect(pose, s_cam, light, haze_m)
         drawables += self.vehicles.collect(pose, list(state.cars), light, haze_m,
                                            max(light.dusk, 1.0 if inside else 0.0),
                                            self._car_shade(light))

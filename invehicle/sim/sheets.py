@@ -89,13 +89,15 @@ def write_map(path: Path, scene: Scene, path_x: np.ndarray, path_y: np.ndarray,
     for d in (lay.right_edge, lay.left_edge):
         x, y = road.to_world(s, np.full_like(s, d))
         ax.plot(x, y, color="0.55", linewidth=0.8)
+    labelled: set[str] = set()
     for tunnel in scene.tunnels:
         if tunnel.s0 > end:
             continue
         ts = np.linspace(tunnel.s0, tunnel.s1, 20)
         x, y = road.to_world(ts, np.zeros_like(ts))
-        ax.plot(x, y, color="black", linewidth=4, solid_capstyle="butt",
-                label=tunnel.kind if tunnel is scene.tunnels[0] else None)
+        ax.plot(x, y, color="black" if tunnel.kind == "tunnel" else "tab:blue", linewidth=4,
+                solid_capstyle="butt", label=None if tunnel.kind in labelled else tunnel.kind)
+        labelled.add(tunnel.kind)
     ax.plot(path_x, path_y, color="tab:red", linewidth=1.0, label="driven path")
     if len(path_x):
         ax.plot(path_x[0], path_y[0], "o", color="tab:green", label="start")
