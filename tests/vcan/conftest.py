@@ -5,30 +5,48 @@ Three cases, decided once per session:
 * vcan0 exists here (a Linux host with the vcan module): the tests run directly.
 * it does not, but the VM runner exists (``$INVEHICLE_VCAN_VM``, else
   ``../shared/tools/run-in-vcan-vm.sh`` beside the checkout): the whole group runs in ONE VM
-  (a kernel with vcan, booted over this filesystem); each test here then reports the outcome
-  of its twin inside the VM, so the results show in this session's summary.
+  (a kernel with vcan, booted over this filesystem). The guest's pytest serialises every test
+  report (pytest's own report serialisation, as pytest-xdist does) into the session folder;
+  this session replays them in place of running the tests, so tracebacks, skip reasons,
+  captured output and durations show here as if the tests had run here.
 * neither: the tests skip with a one-line reason.
 
 ``INVEHICLE_VCAN_VM=off`` forces the skip. Inside the VM the runner sets ``VCANVM_GUEST=1``.
+Knobs: ``INVEHICLE_VCAN_VM_TIMEOUT`` (s, default 900) bounds the whole VM group: past it the VM
+is killed and every test without a result fails saying so; ``INVEHICLE_VCAN_TEST_TIMEOUT``
+(s, default 300) is the per-test timeout inside the guest; ``INVEHICLE_VCAN_IFACE`` names
+another interface than vcan0.
+
+The session folder (``.pytest_vcan/session-<pid>/``, git-ignored) holds the inputs built on the
+host (:mod:`.assets`), the guest's reports, its temporary files and its full output
+(``guest.log``). It is removed when every vcan test passed, and kept (its path printed in the
+summary) when one did not.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from _pytest.reports import TestReport
+
+from .assets import BUILDERS, AssetUnavailable, build
 
 IFACE = os.environ.get("INVEHICLE_VCAN_IFACE", "vcan0")
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
-RESULTS_ENV = "INVEHICLE_VCAN_RESULTS"
-VM_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_VM_TIMEOUT", "1500"))
+WORK = REPO / ".pytest_vcan"
+SESSION_ENV = "INVEHICLE_VCAN_SESSION"
+VM_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_VM_TIMEOUT", "900"))
+TEST_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_TEST_TIMEOUT", "300"))
+IN_GUEST = os.environ.get("VCANVM_GUEST") == "1"
+_KEEP_FAILED = 3  # failed session folders kept for inspection; older ones are pruned
 
 
 def _runner() -> Path | None:
@@ -42,7 +60,7 @@ def _runner() -> Path | None:
 def _mode() -> str:
     if Path(f"/sys/class/net/{IFACE}").exists():
         return "direct"
-    if os.environ.get("VCANVM_GUEST") == "1":
+    if IN_GUEST:
         return "skip"  # inside the VM but without the interface: nothing to defer to
     return "vm" if _runner() is not None else "skip"
 
@@ -50,63 +68,168 @@ def _mode() -> str:
 MODE = _mode()
 
 
-@dataclass
-class _Outcome:
-    outcome: str
-    text: str
+def _session_dir() -> Path:
+    """The guest uses the host's folder (passed down); a host session makes its own."""
+    if IN_GUEST and os.environ.get(SESSION_ENV):
+        return Path(os.environ[SESSION_ENV])
+    return WORK / f"session-{os.getpid()}"
+
+
+SESSION = _session_dir()
+
+
+def _mark(event: str) -> None:
+    """Inside the VM: note when ``event`` happened (wall clock; the guest's follows the host's)."""
+    if IN_GUEST and os.environ.get(SESSION_ENV):
+        with open(SESSION / "timeline.jsonl", "a") as fh:
+            fh.write(json.dumps({"event": event, "t": time.time()}) + "\n")
+
+
+_mark("pytest started")  # this conftest is loaded with pytest's start-up, before collection
 
 
 class VmGroup:
-    """Runs the selected vcan tests once inside the VM and hands out their outcomes."""
+    """Runs the selected vcan tests once inside the VM and hands out their reports."""
 
-    def __init__(self, nodeids: list[str]) -> None:
-        self.nodeids = nodeids
-        self.outcomes: dict[str, _Outcome] | None = None
+    def __init__(self, config: pytest.Config, items: list[pytest.Item]) -> None:
+        self.config = config
+        self.nodeids = [i.nodeid for i in items]
+        self.assets = sorted({f for i in items for f in i.fixturenames if f in BUILDERS})
+        self.reports: dict[str, list[TestReport]] | None = None
         self.seconds = 0.0
+        self.build_s = 0.0
+        self.rc: int | None = None
+        self.launched = 0.0
         self.failure = ""
+        self.log = SESSION / "guest.log"
 
-    def outcome(self, nodeid: str) -> _Outcome:
-        if self.outcomes is None:
+    def reports_for(self, item: pytest.Item) -> list[TestReport]:
+        if self.reports is None:
             self._run()
-        assert self.outcomes is not None
-        return self.outcomes.get(nodeid) or _Outcome(
-            "failed", f"no result from the vcan VM for {nodeid}\n{self.failure}")
+        assert self.reports is not None
+        return _complete(item, self.reports.get(item.nodeid, []), self.failure)
 
     def _run(self) -> None:
-        out_dir = REPO / ".pytest_vcan"
-        out_dir.mkdir(exist_ok=True)
-        results = out_dir / f"results-{os.getpid()}.jsonl"
+        tr = self.config.pluginmanager.get_plugin("terminalreporter")
+        if tr is not None:
+            tr.write_line(f"\nvcan: no {IFACE} here; running {len(self.nodeids)} test(s) in "
+                          f"one vcan VM (timeout {VM_TIMEOUT_S} s) ...")
+        SESSION.mkdir(parents=True, exist_ok=True)
+        start = time.monotonic()
+        self._build_assets()
+        self.build_s = time.monotonic() - start
+        results = SESSION / "reports.jsonl"
         results.unlink(missing_ok=True)
-        env = {**os.environ, RESULTS_ENV: str(results), "VCANVM_RW": str(REPO),
+        env = {**os.environ, SESSION_ENV: str(SESSION), "VCANVM_RW": str(REPO),
                "VCANVM_TIMEOUT": str(VM_TIMEOUT_S), "VCANVM_QUIET": "1",
                "PYTHONDONTWRITEBYTECODE": "1"}
+        # plugins the group does not use cost seconds each at the guest's emulated speed
         cmd = [str(_runner()), sys.executable, "-m", "pytest", "-p", "no:cacheprovider",
-               "-q", "--timeout=900", *self.nodeids]
+               "-p", "no:hypothesispytest", "-p", "no:cov", "-q", "-rN", f"--timeout={TEST_TIMEOUT_S}", f"--basetemp={SESSION / 'guest-tmp'}",
+               *self.nodeids]
+        (SESSION / "timeline.jsonl").unlink(missing_ok=True)
+        self.launched = time.time()
         start = time.monotonic()
-        proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True,
-                              timeout=VM_TIMEOUT_S + 120)
+        with open(self.log, "w") as out:
+            proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=out,
+                                    stderr=subprocess.STDOUT)
+            try:
+                # the runner kills the VM at VCANVM_TIMEOUT; this is the backstop for the runner
+                self.rc = proc.wait(timeout=VM_TIMEOUT_S + 60)
+            except subprocess.TimeoutExpired:
+                proc.terminate()  # the runner's trap kills its QEMU
+                try:
+                    proc.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+                self.rc = 124
         self.seconds = time.monotonic() - start
-        self.failure = (f"VM pytest exit {proc.returncode}\n--- stdout ---\n"
-                        f"{proc.stdout[-4000:]}\n--- stderr ---\n{proc.stderr[-4000:]}")
-        self.outcomes = _read_results(results)
-        results.unlink(missing_ok=True)
+        self.reports = _read_reports(self.config, results)
+        self.failure = self._explain()
+
+    def _build_assets(self) -> None:
+        for name in self.assets:
+            try:
+                build(name, SESSION / "assets")
+            except AssetUnavailable:
+                pass  # recorded; the guest fixture skips with the reason
+
+    def _explain(self) -> str:
+        """Why a test has no result: how the VM run ended, the guest's last output, the log."""
+        if self.rc == 124:
+            why = (f"the vcan VM group timed out after {VM_TIMEOUT_S} s and was killed "
+                   f"(INVEHICLE_VCAN_VM_TIMEOUT)")
+        elif self.rc == 125:
+            why = "the vcan VM itself failed to boot or run (runner exit 125)"
+        else:
+            why = f"the guest pytest exited {self.rc} without a result for this test"
+        tail = self.log.read_text(errors="replace")[-3000:] if self.log.is_file() else ""
+        return f"{why}\n--- last guest output ({self.log}) ---\n{tail}"
+
+    def phases(self) -> str:
+        """Where the group's time went, from the guest's timeline (empty if it has none)."""
+        path = SESSION / "timeline.jsonl"
+        if not path.is_file():
+            return ""
+        marks = {}
+        for line in path.read_text().splitlines():
+            rec = json.loads(line)
+            marks.setdefault(rec["event"], rec["t"])
+        points = [("VM boot and Python/pytest start-up", marks.get("pytest started")),
+                  ("collection", marks.get("collected")), ("tests", marks.get("finished"))]
+        out, last = [], self.launched
+        for label, t in points:
+            if t is None:
+                break
+            out.append(f"{label} {t - last:.0f} s")
+            last = t
+        out.append(f"shutdown {self.launched + self.seconds - last:.0f} s")
+        return ", ".join(out)
+
+    @property
+    def all_passed(self) -> bool:
+        return self.reports is not None and self.rc == 0 and all(
+            r.outcome != "failed" for reps in self.reports.values() for r in reps) and all(
+            n in self.reports for n in self.nodeids)
 
 
-def _read_results(path: Path) -> dict[str, _Outcome]:
-    outcomes: dict[str, _Outcome] = {}
+def _read_reports(config: pytest.Config, path: Path) -> dict[str, list[TestReport]]:
+    reports: dict[str, list[TestReport]] = {}
     if not path.exists():
-        return outcomes
+        return reports
     for line in path.read_text().splitlines():
-        rec = json.loads(line)
-        prev = outcomes.get(rec["nodeid"])
-        # a failure in setup/call/teardown wins over an earlier pass
-        if prev is None or rec["outcome"] != "passed":
-            if prev is None or prev.outcome == "passed":
-                outcomes[rec["nodeid"]] = _Outcome(rec["outcome"], rec["text"])
-    return outcomes
+        try:
+            data = json.loads(line)
+        except json.JSONDecodeError:  # the VM was killed mid-write
+            continue
+        report = config.hook.pytest_report_from_serializable(config=config, data=data)
+        if isinstance(report, TestReport):
+            reports.setdefault(report.nodeid, []).append(report)
+    return reports
+
+
+def _complete(item: pytest.Item, got: list[TestReport], failure: str) -> list[TestReport]:
+    """The guest's reports for ``item``, plus a failed call where the guest never finished it."""
+    phases = {r.when for r in got}
+    finished = "call" in phases or any(r.outcome != "passed" for r in got if r.when == "setup")
+    out = list(got)
+    if not finished:
+        if "setup" not in phases:
+            out.append(_report(item, "setup", "passed", None))
+        out.append(_report(item, "call", "failed", f"no result from the vcan VM: {failure}"))
+    if "teardown" not in phases:
+        out.append(_report(item, "teardown", "passed", None))
+    return out
+
+
+def _report(item: pytest.Item, when: str, outcome: str, text: str | None) -> TestReport:
+    return TestReport(item.nodeid, item.location, {k: 1 for k in item.keywords}, outcome, text,
+                      when)
 
 
 _GROUP: VmGroup | None = None
+_DIRECT = {"selected": 0, "failed": 0}  # direct mode (vcan0 on this host)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -116,50 +239,145 @@ def pytest_collection_modifyitems(config, items):
         return
     if MODE == "skip":
         reason = (f"no {IFACE} here and no vcan VM runner (set INVEHICLE_VCAN_VM to "
-                  f"run-in-vcan-vm.sh, or create {IFACE}: see README)")
+                  f"run-in-vcan-vm.sh, or create {IFACE}: see docs/vcan.md)")
         for item in mine:
             item.add_marker(pytest.mark.skip(reason=reason))
     elif MODE == "vm":
-        _GROUP = VmGroup([i.nodeid for i in mine])
+        _GROUP = VmGroup(config, mine)
+    elif not IN_GUEST:
+        _DIRECT["selected"] = len(mine)
 
 
 @pytest.hookimpl(tryfirst=True)
-def pytest_pyfunc_call(pyfuncitem):
-    if _GROUP is None or not pyfuncitem.get_closest_marker("vcan"):
+def pytest_runtest_protocol(item, nextitem):
+    """On the host in VM mode: report the guest's outcome instead of running the test here."""
+    if _GROUP is None or item.nodeid not in _GROUP.nodeids:
         return None
-    result = _GROUP.outcome(pyfuncitem.nodeid)
-    if result.outcome == "passed":
-        return True
-    if result.outcome == "skipped":
-        pytest.skip(f"skipped inside the vcan VM: {result.text}")
-    pytest.fail(f"failed inside the vcan VM:\n{result.text}", pytrace=False)
+    item.ihook.pytest_runtest_logstart(nodeid=item.nodeid, location=item.location)
+    for report in _GROUP.reports_for(item):
+        item.ihook.pytest_runtest_logreport(report=report)
+    item.ihook.pytest_runtest_logfinish(nodeid=item.nodeid, location=item.location)
+    return True
 
 
 def pytest_runtest_logreport(report):
-    """Inside the VM: record each phase's outcome for the host session to pick up."""
-    path = os.environ.get(RESULTS_ENV)
-    if not path or os.environ.get("VCANVM_GUEST") != "1":
+    """Inside the VM: append each phase's report for the host session to replay."""
+    if report.failed:
+        _DIRECT["failed"] += 1
+    if not IN_GUEST or not os.environ.get(SESSION_ENV):
         return
-    if report.when == "call" or report.outcome != "passed":
-        text = report.longreprtext[-6000:] if report.outcome != "passed" else ""
-        if report.outcome == "skipped" and isinstance(report.longrepr, tuple):
-            text = str(report.longrepr[2])
-        with open(path, "a") as fh:
-            fh.write(json.dumps({"nodeid": report.nodeid, "outcome": report.outcome,
-                                 "text": text}) + "\n")
+    config = _CONFIG[0]
+    data = config.hook.pytest_report_to_serializable(config=config, report=report)
+    with open(SESSION / "reports.jsonl", "a") as fh:
+        fh.write(json.dumps(data) + "\n")
+        fh.flush()
+
+
+_CONFIG: list[pytest.Config] = []
+
+
+def pytest_configure(config):
+    _CONFIG.append(config)
+
+
+def pytest_collection_finish(session):
+    _mark("collected")
+
+
+def pytest_sessionfinish(session):
+    if IN_GUEST:
+        _mark("finished")
+        return
+    if not SESSION.exists():
+        return
+    keep = (_GROUP is not None and not _GROUP.all_passed) or (
+        _GROUP is None and _DIRECT["failed"] > 0)
+    if not keep:
+        shutil.rmtree(SESSION, ignore_errors=True)
+    _prune_failed()
 
 
 def pytest_terminal_summary(terminalreporter):
-    if _GROUP is not None and _GROUP.outcomes is not None:
+    lines = _measurements(terminalreporter)
+    if _GROUP is not None and _GROUP.reports is not None:
         n = len(_GROUP.nodeids)
+        phases = _GROUP.phases() or "no timeline from the guest"
         terminalreporter.write_line(
-            f"vcan: {n} test(s) ran inside one vcan VM in {_GROUP.seconds:.0f} s "
-            f"(real SocketCAN {IFACE}; guest CPU emulated)")
-    elif MODE == "direct":
-        terminalreporter.write_line(f"vcan: tests ran directly on this host's {IFACE}")
+            f"vcan: {n} test(s) ran inside one vcan VM in {_GROUP.seconds:.0f} s ({phases}); "
+            f"inputs built on the host in {_GROUP.build_s:.0f} s before; real SocketCAN {IFACE}, "
+            f"guest CPU emulated")
+        if not _GROUP.all_passed:
+            terminalreporter.write_line(f"vcan: guest output and files kept in {SESSION}")
+    elif _DIRECT["selected"]:
+        terminalreporter.write_line(f"vcan: {_DIRECT['selected']} test(s) ran directly on this "
+                                    f"host's {IFACE}")
+    for line in lines:
+        terminalreporter.write_line(f"vcan: {line}")
 
+
+def _measurements(terminalreporter) -> list[str]:
+    """What the vcan tests measured (``record_property("vcan", ...)``), in test order."""
+    out = []
+    for key in ("passed", "failed"):
+        for rep in terminalreporter.stats.get(key, []):
+            if getattr(rep, "when", None) == "call":
+                out += [str(v) for k, v in rep.user_properties if k == "vcan"]
+    return out
+
+
+def _prune_failed() -> None:
+    """Keep the newest few folders of finished sessions; running sessions' folders stay."""
+    finished = [f for f in WORK.glob("session-*") if not _running_elsewhere(f)]
+    finished.sort(key=lambda f: f.stat().st_mtime, reverse=True)
+    for folder in finished[_KEEP_FAILED:]:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _running_elsewhere(folder: Path) -> bool:
+    """The folder belongs to another pytest session that is still running."""
+    try:
+        pid = int(folder.name.split("-", 1)[1])
+    except ValueError:
+        return False
+    if pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+# -- fixtures (they run where the tests run: in the guest, or directly on a host with vcan0) ----
 
 @pytest.fixture(scope="session")
 def vcan_iface() -> str:
     """The real SocketCAN interface the test runs against (inside the VM or on the host)."""
     return IFACE
+
+
+def _asset(name: str) -> dict:
+    try:
+        return build(name, SESSION / "assets")
+    except AssetUnavailable as exc:
+        pytest.skip(str(exc))
+
+
+@pytest.fixture(scope="session")
+def rav4_slice() -> dict:
+    """The first seconds of the real Toyota log (both channels) as a plain candump file."""
+    return _asset("rav4_slice")
+
+
+@pytest.fixture(scope="session")
+def sim_drive() -> dict:
+    """A drive folder from ``invehicle sim generate`` (can.log: SteerReport1, VehicleVelocity)."""
+    return _asset("sim_drive")
+
+
+@pytest.fixture(scope="session")
+def fullload_log() -> dict:
+    """30 s of 7,407 frames/s: the dbw vehicle-state messages at their rates plus filler."""
+    return _asset("fullload_log")

@@ -1,0 +1,67 @@
+"""``invehicle replay`` of the real Toyota log onto vcan0, recorded by can-utils' candump.
+
+The slice (the first 5 s of both channels of the comma2k19 RAV4 log, about 11,300 frames,
+2,260 frames/s with bursts of up to 73 frames in 10 ms) is played with both logged channels
+mapped onto vcan0, while ``candump -L`` records the interface. candump's file, read back by
+the project's LogReader, must hold every frame in order with the same IDs, DLCs and payloads,
+on a timeline that follows the log's (kernel receive times against log times / speed).
+
+Speed 0.2, because the player is Python in an emulated CPU: flat out, ``invehicle replay``
+sent 1,216 frames/s in the guest with the host at load 6 (2026-12-12), so speed 1 (2,260
+frames/s) would only measure the emulation; at 0.25 (565 frames/s) it ended 0.27-1.0 s late in
+runs under that load. At 0.2 (452 frames/s, 25 s) it has room; on real hardware the same test
+passes at any speed (``INVEHICLE_VCAN_REPLAY_SPEED``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from .helpers import (
+    check_timing,
+    first_mismatch,
+    invehicle,
+    read_frames,
+    run,
+    start_listening,
+    timing,
+    timing_text,
+)
+
+pytestmark = pytest.mark.vcan
+
+SPEED = float(os.environ.get("INVEHICLE_VCAN_REPLAY_SPEED", "0.2"))
+
+
+def test_replay_of_the_real_log_is_captured_by_candump_frame_for_frame(
+        vcan_iface, rav4_slice, tmp_path, record_property):
+    log = Path(rav4_slice["path"])
+    sent = read_frames(log)
+    assert len(sent) == rav4_slice["frames"] and {f.channel for f in sent} == {"can0", "can1"}
+    # -n: candump exits by itself after the last frame; -r: a receive buffer that outlasts any
+    # stall of the emulated guest (candump records here; it is not what is under test)
+    [candump] = start_listening(
+        [("candump.log", ["candump", "-L", "-n", str(len(sent)), "-r", str(8 << 20), vcan_iface])],
+        vcan_iface, tmp_path)
+    start = time.monotonic()
+    replay = run(invehicle("replay", str(log), "--bus", f"socketcan:{vcan_iface}",
+                           "--map", f"{vcan_iface}=can0", "--map", f"{vcan_iface}=can1", "--speed", str(SPEED), "-q"),
+                 timeout=300)
+    wall = time.monotonic() - start
+    candump.wait(timeout=60)
+    got = read_frames(candump.stdout)
+    assert not (problem := first_mismatch(sent, got)), problem
+    assert {f.channel for f in got} == {vcan_iface}
+    assert f"replayed {len(sent)} frames" in replay.stderr
+    assert " 0 send errors" in replay.stderr, replay.stderr
+    t = timing(sent, got, SPEED)
+    record_property("vcan", (
+        f"replay: {len(sent)} real RAV4 frames ({t['log_span']:.1f} s, can0+can1 -> "
+        f"{vcan_iface}, speed {SPEED:g}) all captured by candump in order; {timing_text(t)}; "
+        f"invehicle replay took {wall:.1f} s incl. start-up and said: "
+        f"{replay.stderr.strip().splitlines()[-1]}"))
+    check_timing("invehicle replay", t)
