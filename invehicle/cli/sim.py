@@ -78,7 +78,8 @@ def _add_run(sub) -> None:
                                    "valid SteerCmd frames as the kit would (CRC, rolling "
                                    "counter, 100 ms timeout), streams camera frames; the "
                                    "human takes over for 6 s when the car is >1 m off centre "
-                                   "or commands time out. Writes a JSON report at the end.")
+                                   "or commands time out (or on SIGUSR1: a driver override "
+                                   "for fault tests). Writes a JSON report at the end.")
     add_bus_option(p, required=True)
     p.add_argument("--camera-out", metavar="SPEC", default=None,
                    help="camera stream to publish, e.g. zmq:tcp://127.0.0.1:5560 "
@@ -176,6 +177,7 @@ def _run(args: argparse.Namespace) -> int:
         bus = open_bus(args.bus)
         plant = Plant(cfg, bus, camera=camera, truth=truth)
         _stop_on_signals(plant)
+        signal.signal(signal.SIGUSR1, lambda *_: plant.request_takeover())  # fault tests
         summary = plant.run()
     finally:
         for closable in (camera, truth):

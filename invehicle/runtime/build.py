@@ -36,7 +36,7 @@ from ..vehicle.profile import load_profile
 from .pipeline import Runtime
 from .predictor import Predictor, file_sha256, load_predictor
 from .runfolder import RunFolder, new_run_dir
-from .sched import raise_process_priority
+from .sched import realtime_process
 
 __all__ = ["ENGAGE_MODES", "RuntimeConfig", "open_runtime"]
 
@@ -80,7 +80,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
     if not cfg.max_gap_s > 0:
         raise ConfigError(f"max gap must be positive, got {cfg.max_gap_s}")
     profile = load_profile(cfg.vehicle)
-    niceness = raise_process_priority() if cfg.realtime else "nice 0"  # before any thread
+    scheduling = realtime_process() if cfg.realtime else "normal"  # before any thread
     safety_cfg = load_safety_config(cfg.safety, auto_engage=cfg.engage == "auto")
     offset = _camera_offset(cfg)
     closers = []
@@ -101,9 +101,9 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
         raise
     runtime = Runtime(profile, bus, camera, predictor, Safety(safety_cfg, profile.override_torque),
                       folder, camera_offset_s=offset, max_gap_s=cfg.max_gap_s,
-                      kernel_filters=cfg.kernel_filters, realtime=cfg.realtime)
+                      kernel_filters=cfg.kernel_filters)
     runtime.closers.extend(closers)
-    runtime.niceness = niceness
+    runtime.scheduling = scheduling
     folder.summary_fn = runtime.summary
     folder.write_run_toml(_run_info(cfg, profile, safety_cfg, predictor, offset))
     return runtime

@@ -47,7 +47,6 @@ from ..vehicle.state import StateEstimator
 from .latency import CommandMatcher, LatencyStats
 from .predictor import Predictor
 from .runfolder import RunFolder
-from .sched import realtime_threads
 
 __all__ = ["E2EWatch", "Runtime"]
 
@@ -116,13 +115,13 @@ class Runtime:
                  estimator: StateEstimator | None = None,
                  aligner: FrameStateAligner | None = None, camera_offset_s: float = 0.0,
                  max_gap_s: float = 0.25, kernel_filters: bool = False,
-                 realtime: bool = False, clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time) -> None:
         self.profile, self.bus, self.camera, self.predictor = profile, bus, camera, predictor
         self.safety, self.folder, self.clock = safety, folder, clock
         self.estimator = estimator or StateEstimator(profile)
         self.aligner = aligner or FrameStateAligner(self.estimator, mode="live",
                                                     offset_s=camera_offset_s, clock=clock)
-        self.max_gap_s, self.kernel_filters, self.realtime = max_gap_s, kernel_filters, realtime
+        self.max_gap_s, self.kernel_filters = max_gap_s, kernel_filters
         self.reader = VehicleReader(profile, clock=clock)
         self.board = InputBoard(self.estimator)
         self.e2e = E2EWatch(self.reader, profile.watched_messages)
@@ -132,8 +131,7 @@ class Runtime:
                                    on_bus_error=self.board.note_bus_error,
                                    on_sent=self._on_sent, clock=clock)
         self.counts: Counter = Counter()
-        self.scheduling = "normal"
-        self.niceness = "nice 0"  # of the other threads (set by the builder, see sched.py)
+        self.scheduling = "normal"  # what the builder was granted (see sched.py)
         self.started: float | None = None
         self._engaged_since: float | None = None
         self._engaged_s = 0.0
@@ -153,11 +151,9 @@ class Runtime:
         self.reader.subscribe(self.e2e.on_verdict)
         self.safety.listeners.append(self._on_transition)
         self.folder.start()
-        with realtime_threads(self.realtime) as granted:
-            self.scheduling = f"{granted} (commander, reader); {self.niceness} (others)"
-            notifier = self.reader.start(self.bus, kernel_filters=self.kernel_filters)
-            notifier.add_listener(self.folder.listener)
-            self.commander.start()
+        notifier = self.reader.start(self.bus, kernel_filters=self.kernel_filters)
+        notifier.add_listener(self.folder.listener)
+        self.commander.start()
         for name, target in (("camera", self._camera_loop), ("model", self._model_loop)):
             thread = threading.Thread(target=target, name=name, daemon=True)
             thread.start()

@@ -209,6 +209,7 @@ class Plant:
             "seed": self.cfg.seed, "distance_m": round(self.world.vehicle.distance, 2),
             "time_s": out["duration_s"],
             "kit": {k: int(v) for k, v in sorted(self.kit.counts.items())},
+            "max_command_gap_s": round(self.kit.max_gap_s, 4),
             "bad_crc": int(self.kit.counts.get("bad_crc", 0)),
             "bad_rc": int(self.kit.counts.get("bad_rc", 0)),
             "timeouts": int(self.kit.counts.get("timeouts", 0)),
