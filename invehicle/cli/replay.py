@@ -56,9 +56,9 @@ def replay_drive(path: Path, args: argparse.Namespace) -> int:
     if args.loop or args.map:
         raise ConfigError(f"{path}: --loop and --map apply to log files, not drive folders")
     if not args.camera_out:
-        raise ConfigError(f"{path}: a drive folder needs --camera-out SPEC for its frames "
-                          "(e.g. zmq:tcp://127.0.0.1:5560); to play only its CAN traffic "
-                          f"give {path / 'can.log'}")
+        raise ConfigError(f"{path}: is a directory (a drive folder): its frames need "
+                          "--camera-out SPEC (e.g. zmq:tcp://127.0.0.1:5560); to play only "
+                          f"its CAN traffic give {path / 'can.log'}")
     drive = open_drive(path)
     camera = FramePublisher(args.camera_out)
     bus = None

@@ -174,7 +174,8 @@ def test_replay_command_plays_a_log_and_refuses_folders(tmp_path):
 
 
 def test_demo_summarises_the_real_log_even_without_shared_data():
-    proc = invehicle("demo", env={"INVEHICLE_SHARED_DATA": "/nonexistent"}, check=True)
+    proc = invehicle("demo", "--log-summary", env={"INVEHICLE_SHARED_DATA": "/nonexistent"},
+                     check=True)
     out = proc.stdout
     assert "tests/fixtures/rav4/can.log.gz: 9,036 frames over 4.0 s" in out
     assert re.search(r"STEERING_LKA\s+0x2E4\s+\d+\.\d Hz\s+398 frames", out)
