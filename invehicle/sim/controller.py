@@ -66,6 +66,8 @@ class Controller:
         self.lane = 0.0
         self._stop = False
         self.counts = {"sent": 0, "send_errors": 0, "truth_records": 0}
+        self.max_send_gap_s = 0.0
+        self._last_send = 0.0
 
     def stop(self) -> None:
         self._stop = True
@@ -92,7 +94,8 @@ class Controller:
             if record is not None:
                 self._send(self.angle(record, now - start))
             next_tick = max(next_tick + period, now - period)
-        return {"mode": self.cfg.mode, "seed": self.cfg.seed, **self.counts}
+        return {"mode": self.cfg.mode, "seed": self.cfg.seed, **self.counts,
+                "max_send_gap_s": round(self.max_send_gap_s, 4)}
 
     def prepare(self, record: dict) -> None:
         """Rebuild the plant's road from the first truth record (checks seed and digest)."""
@@ -122,7 +125,11 @@ class Controller:
         signals = dict(self.command.fixed)
         signals[self.command.value_signal] = round(min(max(angle, -3276.0), 3276.0), 1)
         signals[self.command.enable_signal] = 1
-        msg = self.encoder.frame(self.command.message, signals, time.time())
+        now = time.time()
+        msg = self.encoder.frame(self.command.message, signals, now)
+        if self._last_send:
+            self.max_send_gap_s = max(self.max_send_gap_s, now - self._last_send)
+        self._last_send = now
         try:
             self.bus.send(msg)
             self.counts["sent"] += 1

@@ -58,6 +58,7 @@ class Kit:
         self.bad_crc = self.bad_rc = False
         self.timed_out = False
         self.events: list[KitEvent] = []
+        self.max_gap_s = 0.0  # longest time between two valid commands (diagnostics)
 
     # --- commands ---------------------------------------------------------------------------
     def receive(self, msg: can.Message) -> bool:
@@ -91,6 +92,8 @@ class Kit:
                 and t - self.last_valid_t > self.timeout_s):
             self._timeout(self.last_valid_t + self.timeout_s)  # a gap seen only afterwards
         self.counts["valid"] += 1
+        if self.last_valid_t is not None:
+            self.max_gap_s = max(self.max_gap_s, t - self.last_valid_t)
         self.last_valid_t = t
         self.bad_crc = self.bad_rc = False
         self.timed_out = False
@@ -120,6 +123,14 @@ class Kit:
             self.state = "idle"
             self.events.append(KitEvent(t, "timeout"))
         self.counter.reset()
+
+    def pause(self, span_s: float) -> None:
+        """Simulated time stood still for ``span_s`` (the simulator stalled): the kit's clocks
+        (command freshness, the end of an override) move on by the same span."""
+        if self.last_valid_t is not None:
+            self.last_valid_t += span_s
+        if self.state == "override":
+            self.override_until += span_s
 
     def override(self, now: float, duration_s: float) -> None:
         """The human takes the wheel until ``now + duration_s``."""

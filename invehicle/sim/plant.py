@@ -13,6 +13,12 @@ than 1 m from the lane centre, or the kit times the commands out (no valid Steer
 their own steering; OVERRIDE_ACTIVE=1) and one intervention is counted. Afterwards the kit
 re-engages on the next valid command with ENABLE=1.
 
+If the plant itself cannot run for more than 50 ms (an overloaded machine), it does not race
+to catch up: like a HIL simulator overrun, simulated time stops for the car and for the kit's
+clocks alike, so a controller is not blamed for the simulator's freeze; each such pause is
+counted (``plant.stalls``, ``plant.stalled_s``) and left out of the scored time. A controller
+that stalls while the plant runs on time does time out.
+
 At the end (``duration_s`` reached, or :meth:`Plant.stop` from a SIGINT/SIGTERM handler) the
 report (:mod:`invehicle.sim.report`) is returned and written as JSON, and the bus traffic the
 plant saw and sent is in ``bus_log`` (candump -L: ``R`` received, ``T`` sent).
@@ -48,7 +54,7 @@ log = logging.getLogger(__name__)
 
 _STEER_CMD_ID = 0x210
 _FRAME_EVERY = 5
-_RESYNC_S = 0.25  # further behind the wall clock than this: skip ahead, count it
+_STALL_S = 0.05  # the plant itself could not run for this long: simulated time pauses
 
 
 @dataclass(frozen=True)
@@ -75,8 +81,10 @@ class Plant:
         self.renderer = Renderer(self.world.scene, cfg.calib) if camera is not None else None
         self.override_torque = profile.override_torque or 2.0
         self._stop = False
+        self.stalled_s = 0.0
+        self.max_lag_s = 0.0
         self._takeover_requested = False
-        self.counts = {"frames_published": 0, "late_ticks": 0, "resyncs": 0, "send_errors": 0,
+        self.counts = {"frames_published": 0, "late_ticks": 0, "stalls": 0, "send_errors": 0,
                        "rx_frames": 0, "rx_echo": 0, "rx_other_ids": 0}
         # udp_multicast loops our own frames back on this host: recognise them by content
         self._sent: deque[tuple[int, bytes]] = deque(maxlen=64)
@@ -103,10 +111,12 @@ class Plant:
                 if now < next_tick:
                     time.sleep(next_tick - now)
                     now = time.time()
-                elif now - next_tick > _RESYNC_S:
-                    self.counts["resyncs"] += 1
+                lag = now - next_tick
+                self.max_lag_s = max(self.max_lag_s, lag)
+                if lag > _STALL_S:
+                    self._pause(lag, runlog)
                     next_tick = now
-                elif now - next_tick > SIM_DT:
+                elif lag > SIM_DT:
                     self.counts["late_ticks"] += 1
                 self._tick(k, now, runlog)
                 k += 1
@@ -118,6 +128,17 @@ class Plant:
         if self.cfg.report is not None:
             Path(self.cfg.report).write_text(json.dumps(report, indent=2) + "\n")
         return report
+
+    def _pause(self, span: float, runlog: RunLog) -> None:
+        """The plant itself could not run for ``span`` s (an overloaded machine): like a HIL
+        simulator overrun, simulated time stops for the car and for the kit's clocks alike
+        (a controller is not blamed for the simulator's freeze), and the pause is counted
+        and left out of the scored time."""
+        self.counts["stalls"] += 1
+        self.stalled_s += span
+        self.kit.pause(span)
+        runlog.pause(span)
+        log.info("plant stalled for %.0f ms: simulated time paused", span * 1e3)
 
     # --- one tick ---------------------------------------------------------------------------
     def _tick(self, k: int, now: float, runlog: RunLog) -> None:
@@ -213,7 +234,8 @@ class Plant:
             "bad_crc": int(self.kit.counts.get("bad_crc", 0)),
             "bad_rc": int(self.kit.counts.get("bad_rc", 0)),
             "timeouts": int(self.kit.counts.get("timeouts", 0)),
-            "plant": dict(self.counts),
+            "plant": {**self.counts, "stalled_s": round(self.stalled_s, 3),
+                      "max_tick_lag_ms": round(self.max_lag_s * 1e3, 1)},
             "bus_log": None if self.cfg.bus_log is None else str(self.cfg.bus_log),
             "camera": f"{self.cfg.calib.width}x{self.cfg.calib.height}",
             "scheduling": self.cfg.scheduling,

@@ -6,7 +6,8 @@ simulated human take over for 6 s; each takeover is one intervention.
 
 Autonomy is NVIDIA's PilotNet figure, ``(1 - interventions * 6 s / elapsed s) * 100``, with
 ``elapsed`` counted from the first engagement to the end of the run (before the controller
-first engages there is nothing to score). Lateral offsets are the vehicle centre's distance
+first engages there is nothing to score), less any time the simulator itself was stalled
+(``paused_s``; simulated time stops then, see :mod:`invehicle.sim.plant`). Lateral offsets are the vehicle centre's distance
 from the lane centre: over the ticks the kit was steering (``lateral_offset_m``) and over the
 whole scored window (``lateral_offset_all_m``).
 """
@@ -50,6 +51,7 @@ class RunLog:
     _scored: list[float] = field(default_factory=list)
     engaged_ticks: int = 0
     ticks: int = 0
+    paused_s: float = 0.0  # simulator stalls after the first engagement, not scored
 
     def tick(self, t: float, offset: float, engaged: bool) -> None:
         self.ticks += 1
@@ -61,15 +63,20 @@ class RunLog:
             self.engaged_ticks += 1
             self._engaged.append(offset)
 
+    def pause(self, span: float) -> None:
+        if self.first_engaged is not None:
+            self.paused_s += span
+
     def intervene(self, t: float, reason: str, offset: float) -> None:
         self.interventions.append(Intervention(t, reason, offset))
 
     def summary(self, now: float) -> dict:
         self.ended = now
-        elapsed = 0.0 if self.first_engaged is None else now - self.first_engaged
+        elapsed = 0.0 if self.first_engaged is None else now - self.first_engaged - self.paused_s
         return {
             "duration_s": round(now - self.started, 3),
             "elapsed_s": round(elapsed, 3),
+            "paused_s": round(self.paused_s, 3),
             "engaged": self.first_engaged is not None,
             "interventions": len(self.interventions),
             "interventions_by_reason": _by_reason(self.interventions),

@@ -14,7 +14,9 @@ import time
 from ..camera.stream import StreamSpec, parse_stream_spec
 from ..errors import ConfigError
 
-__all__ = ["TruthPublisher", "TruthSubscriber"]
+__all__ = ["TruthPublisher", "TruthSubscriber", "FIELDS"]
+
+FIELDS = ("t", "x", "y", "yaw", "speed", "s", "offset", "wheel_deg", "seed", "duration_s")
 
 
 class TruthPublisher:
@@ -72,7 +74,9 @@ class TruthSubscriber:
         except ValueError:
             self.malformed += 1
             return None
-        if not isinstance(record, dict):
+        if not isinstance(record, dict) or not all(
+                isinstance(record.get(k), (int, float)) and not isinstance(record.get(k), bool)
+                for k in FIELDS):
             self.malformed += 1
             return None
         self.last_arrival = time.monotonic()

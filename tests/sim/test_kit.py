@@ -145,3 +145,12 @@ def test_override_blocks_engagement_until_it_ends(kit, enc):
 def test_rate_limit_field(kit, enc, raw, dps):
     kit.receive(command(enc, T0, RATE_LIMIT=raw))
     assert kit.actuator_command().rate_dps == pytest.approx(dps)
+
+
+def test_a_simulator_stall_pauses_the_kit_clock(kit, enc):
+    kit.receive(command(enc, T0))
+    kit.pause(0.2)  # the plant could not run for 200 ms: simulated time stood still
+    kit.update(T0 + 0.25)
+    assert kit.engaged and not kit.status().timeout
+    kit.update(T0 + 0.31)
+    assert not kit.engaged and kit.status().timeout

@@ -128,3 +128,26 @@ def test_timeout_returns_none(tmp_path):
         assert 0.15 < time.monotonic() - t0 < 1.0
     finally:
         sub.close()
+
+
+def test_truth_stream_skips_malformed_records(tmp_path):
+    from invehicle.sim.truth import FIELDS, TruthPublisher, TruthSubscriber
+
+    spec = f"zmq:ipc://{tmp_path}/truth.sock"
+    pub, sub = TruthPublisher(spec), TruthSubscriber(spec)
+    try:
+        time.sleep(0.3)
+        good = {k: 1.0 for k in FIELDS} | {"road": "abc", "engaged": True}
+        for record in ({"x": 1.0}, {**good, "speed": "fast"}):
+            pub.publish(record)
+            time.sleep(0.05)
+            assert sub.read(timeout=0.5) is None
+        pub._socket.send(b"{not json")
+        time.sleep(0.05)
+        assert sub.read(timeout=0.5) is None
+        pub.publish(good)
+        assert sub.read(timeout=1.0) == good
+        assert sub.malformed == 3
+    finally:
+        sub.close()
+        pub.close()
