@@ -150,6 +150,7 @@ class Runtime:
         self.reader.subscribe_fields(self._on_field)
         self.reader.subscribe(self.e2e.on_verdict)
         self.safety.listeners.append(self._on_transition)
+        self._warm_up()
         self.folder.start()
         notifier = self.reader.start(self.bus, kernel_filters=self.kernel_filters)
         notifier.add_listener(self.folder.listener)
@@ -160,6 +161,21 @@ class Runtime:
             self._threads.append(thread)
         log.info("runtime started (%s)", self.scheduling)
         return self
+
+    def _warm_up(self) -> None:
+        """A few blank frames through the model before going live: the first steps of a
+        fresh torch model allocate and take tens of milliseconds; the car's should not."""
+        import numpy as np
+
+        blank = np.zeros((240, 320, 3), np.uint8)
+        t0 = time.perf_counter()
+        try:
+            for _ in range(max(int(getattr(self.predictor, "receptive_frames", 1)), 1) + 2):
+                self.predictor.step(blank, None)
+        except Exception:  # a model that cannot step shows at the first real frame, counted
+            log.exception("model warm-up failed")
+        self.predictor.reset()
+        log.info("model warm-up %.0f ms", (time.perf_counter() - t0) * 1e3)
 
     def stop(self) -> dict:
         """Stop cleanly: enable=0 goes out last, then every file is completed."""

@@ -46,7 +46,8 @@ FRAME_COLUMNS = (
     "state_angle", "state_rate", "state_speed", "state_accel", "state_torque",
     "state_age_max_ms", "pred_angle", "pred_speed", "pred_torque", "ready",
     "cmd_t", "cmd_enable", "cmd_angle_deg", "cmd_target_deg", "engage_state",
-    "lat_receive_ms", "lat_align_ms", "lat_queue_ms", "lat_model_ms", "lat_tick_ms",
+    "lat_receive_ms", "lat_align_ms", "lat_queue_ms", "lat_model_ms", "lat_to_prediction_ms",
+    "lat_tick_ms",
     "lat_total_ms", "flags",
 )
 COMMAND_COLUMNS = (
