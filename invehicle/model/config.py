@@ -29,6 +29,9 @@ class ModelConfig:
     ST-Conv layer, all with valid padding, so time shrinks by ``temporal_kernel - 1`` per layer.
     ``crop_top``/``crop_bottom`` are fractions of the source image removed before resizing to
     ``width`` x ``height`` (the paper's "top crop" reduction; the sky carries no steering cue).
+    ``aggregate_pool`` (not in the paper; None = the paper): average-pool every scale's map to
+    at most this (height, width) grid before its FC-128, so the aggregation FCs stop dominating
+    the parameter count (and the overfitting) on small data sets.
     ``delta_output`` (not in the paper): the final FC predicts the change from the fed-back
     state, ``y_t = y_{t-1} + FC(...)``, so holding the measured state is the default and the
     output is not bounded by what the LSTM saw in training (used for measured feedback).
@@ -43,6 +46,7 @@ class ModelConfig:
     layers: tuple[tuple[int, int, int, int], ...] = (
         (16, 3, 8, 4), (24, 2, 5, 2), (32, 2, 3, 1), (32, 2, 3, 1))
     feature_dim: int = 128
+    aggregate_pool: tuple[int, int] | None = None
     convlstm_channels: int = 32
     convlstm_kernel: int = 3
     lstm_hidden: int = 64
@@ -57,6 +61,9 @@ class ModelConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "layers", tuple(tuple(int(v) for v in layer)
                                                  for layer in self.layers))
+        if self.aggregate_pool is not None:
+            object.__setattr__(self, "aggregate_pool",
+                               tuple(int(v) for v in self.aggregate_pool))
         self._check()
 
     def _check(self) -> None:
@@ -79,6 +86,9 @@ class ModelConfig:
         if min(min(s) for s in sizes) < 1:
             raise ModelError(f"model config: input {self.width}x{self.height} is too small for "
                              f"the ST-Conv layers (sizes {sizes})")
+        if self.aggregate_pool is not None and (len(self.aggregate_pool) != 2
+                                                or min(self.aggregate_pool) < 1):
+            raise ModelError("model config: aggregate_pool must be (height, width) >= 1")
         if self.delta_output and not self.feedback:
             raise ModelError("model config: delta_output needs the state feedback")
         if self.convlstm_kernel % 2 != 1:
@@ -94,6 +104,18 @@ class ModelConfig:
         """Outputs of one clip: frames with a full receptive field inside it."""
         return self.clip_frames - self.receptive_frames + 1
 
+    def pool_kernel(self, size: tuple[int, int]) -> tuple[int, int]:
+        """Average-pool window (= stride) for a scale of ``size`` (h, w) before its FC:
+        the smallest that leaves at most ``aggregate_pool`` cells; (1, 1) = no pooling."""
+        if self.aggregate_pool is None:
+            return 1, 1
+        return (-(-size[0] // self.aggregate_pool[0]), -(-size[1] // self.aggregate_pool[1]))
+
+    def pooled(self, size: tuple[int, int]) -> tuple[int, int]:
+        """The grid a scale of ``size`` (h, w) has after pooling (partial windows kept)."""
+        kh, kw = self.pool_kernel(size)
+        return -(-size[0] // kh), -(-size[1] // kw)
+
     def spatial_sizes(self) -> list[tuple[int, int]]:
         """(height, width) of every ST-Conv layer's output (valid convolutions)."""
         h, w, out = self.height, self.width, []
@@ -105,6 +127,8 @@ class ModelConfig:
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["layers"] = [list(layer) for layer in self.layers]
+        if self.aggregate_pool is not None:
+            data["aggregate_pool"] = list(self.aggregate_pool)
         return data
 
     @classmethod

@@ -21,6 +21,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .config import FIELDS, ModelConfig
@@ -61,9 +62,11 @@ class DeepSteering(nn.Module):
                                       config.convlstm_kernel, (last_h, last_w))
                          if config.convlstm else None)
         # One FC-128 per scale; without residual aggregation only the deepest scale keeps one.
-        flat = [layer[0] * h * w for layer, (h, w) in zip(config.layers, sizes, strict=True)]
-        if self.convlstm is not None:
-            flat.append(config.convlstm_channels * last_h * last_w)
+        self.scale_sizes = sizes + ([sizes[-1]] if self.convlstm is not None else [])
+        channels = [layer[0] for layer in config.layers] + (
+            [config.convlstm_channels] if self.convlstm is not None else [])
+        flat = [c * config.pooled(hw)[0] * config.pooled(hw)[1]
+                for c, hw in zip(channels, self.scale_sizes, strict=True)]
         self.used_scales = list(range(len(flat))) if config.residual else [len(flat) - 1]
         self.aggregate = nn.ModuleList(nn.Linear(flat[i], config.feature_dim)
                                        for i in self.used_scales)
@@ -97,6 +100,12 @@ class DeepSteering(nn.Module):
         if scale not in self.used_scales:
             return None
         fc = self.aggregate[self.used_scales.index(scale)]
+        kernel = self.config.pool_kernel(self.scale_sizes[scale])
+        if kernel != (1, 1):  # ceil mode: edge windows average the cells they cover
+            lead = act.shape[:-3]
+            act = F.avg_pool2d(act.reshape(-1, *act.shape[-3:]), kernel, ceil_mode=True,
+                               count_include_pad=False)
+            act = act.reshape(*lead, *act.shape[-3:])
         return fc(act.flatten(-3))
 
     def features(self, clip: Tensor, state: State) -> tuple[Tensor, Tensor, Tensor]:

@@ -27,6 +27,7 @@ import logging
 import multiprocessing
 import shlex
 import shutil
+import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -78,8 +79,12 @@ HMB3_NOTES = [
     "model has.",
 ]
 SIM_NOTES = [
-    "Models get the previous measured (speed, torque, angle) from the drive's can.log, as in "
-    "the car; Hold is the previous measured angle, the same information.",
+    "Training: four generated drives of 3 minutes (seeds 101-104, 320x240), validation on "
+    "held-out contiguous chunks of them (the last 10% of each quarter); test: a drive with "
+    "another seed (201), never seen. Models get the previous measured (speed, torque, angle) "
+    "from the drive's can.log, as in the car (Hold is the previous measured angle, the same "
+    "information, so it is a fair baseline here). Deep Steering variants use delta_output "
+    "(the head predicts the change from the fed-back state); no_feedback cannot.",
 ]
 
 HMB3_ENTRIES = [
@@ -90,6 +95,11 @@ HMB3_ENTRIES = [
     Entry("deep_steering no_convlstm", ablation="no_convlstm"),
 ]
 
+
+SIM_TRAIN_SEEDS = (101, 102, 103, 104)
+SIM_TEST_SEED = 201
+SIM_MINUTES = 3
+SIM_SIZE = "320x240"
 
 SIM_ENTRIES = [
     Entry("PilotNet", "pilotnet", recipe=SIM_PILOTNET_RECIPE),
@@ -242,6 +252,22 @@ def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], te
     return rows
 
 
+def _sim_drives(root: Path) -> tuple[list[str], list[str]]:
+    """Drive specs for training and test; missing drives are generated (deterministic)."""
+    seeds = [("train", s) for s in SIM_TRAIN_SEEDS] + [("test", SIM_TEST_SEED)]
+    specs: dict[str, list[str]] = {"train": [], "test": []}
+    for kind, seed in seeds:
+        drive = root / f"{kind}_{seed}"
+        if not (drive / "drive.toml").is_file():
+            log.info("generating %s", drive)
+            shutil.rmtree(drive, ignore_errors=True)
+            subprocess.run([sys.executable, "-m", "invehicle.cli", "sim", "generate", "-o",
+                            str(drive), "--minutes", str(SIM_MINUTES), "--seed", str(seed),
+                            "--size", SIM_SIZE, "-q"], check=True)
+        specs[kind].append(f"drive:{drive}")
+    return specs["train"], specs["test"]
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m invehicle.train.results",
                                 description=__doc__.split("\n\n")[0])
@@ -249,8 +275,10 @@ def _parser() -> argparse.ArgumentParser:
     h = sub.add_parser("hmb3", help="HMB_3: first 55%% train, the rest validation")
     h.add_argument("--data", type=Path, default=shared_data_dir() / "udacity-hmb3")
     s = sub.add_parser("sim", help="synthetic drives: train drives vs a held-out drive")
-    s.add_argument("--train", action="append", required=True, metavar="SPEC")
-    s.add_argument("--test", action="append", required=True, metavar="SPEC")
+    seeds = ",".join(map(str, SIM_TRAIN_SEEDS))
+    s.add_argument("--drives", type=Path, default=project_root() / "runs" / "sim",
+                   help="where the generated drives are (made with invehicle sim generate "
+                        f"when missing: seeds {seeds} for training, {SIM_TEST_SEED} held out)")
     for q in (h, s):
         q.add_argument("--out", type=Path, help="run folder (default runs/results/SUITE)")
         q.add_argument("--doc", type=Path, default=project_root() / "docs" / "results.md")
@@ -281,9 +309,9 @@ def main(argv: list[str] | None = None) -> int:
         notes = HMB3_NOTES
     else:
         entries, key, title = SIM_ENTRIES, "sim", "Synthetic drives, held-out drive"
-        base = TrainRequest(data=args.train, out=out, feedback="measured", val_fraction=0.1,
-                            val_chunks=4)
-        test = args.test
+        train_specs, test = _sim_drives(args.drives)
+        base = TrainRequest(data=train_specs, out=out, feedback="measured", val_fraction=0.1,
+                            val_chunks=4, overrides={"delta_output": True})
         notes = SIM_NOTES
     if args.only:
         entries = [e for e in entries if e.name in args.only]

@@ -23,11 +23,12 @@ from .helpers import tiny_config
 NORM = Normaliser((8.0, 0.5, 0.02), (3.0, 2.0, 0.3), (True, True, True))
 
 
-@pytest.mark.parametrize("ablation", [None, "no_convlstm"])
+@pytest.mark.parametrize("ablation", [None, "no_convlstm", "pooled"])
 def test_onnx_step_parity(tmp_path: Path, ablation: str | None) -> None:
     torch.manual_seed(0)
-    ckpt = save_checkpoint(tmp_path / "m.pt", DeepSteering(tiny_config(ablation=ablation)),
-                           NORM)
+    cfg = tiny_config(aggregate_pool=(2, 2)) if ablation == "pooled" else \
+        tiny_config(ablation=ablation)
+    ckpt = save_checkpoint(tmp_path / "m.pt", DeepSteering(cfg), NORM)
     onnx_path = export_checkpoint(ckpt, tmp_path / "m.onnx")
     assert check_onnx(ckpt, onnx_path, seeds=3) < 1e-4
 

@@ -79,6 +79,17 @@ def test_unknown_preset_and_keys() -> None:
 def test_config_round_trip() -> None:
     cfg = preset("paper", ablation="no_convlstm", feedback_mode="measured")
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    cfg = preset("cpu", aggregate_pool=(4, 8), delta_output=True)
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_aggregate_pool_grids() -> None:
+    cfg = preset("cpu", aggregate_pool=(4, 8))
+    assert [cfg.pooled(s) for s in cfg.spatial_sizes()] == [(4, 8), (3, 7), (4, 6), (2, 5)]
+    assert cfg.pool_kernel((15, 31)) == (4, 4)
+    assert preset("cpu").pooled((15, 31)) == (15, 31)   # the paper: no pooling
+    with pytest.raises(ModelError, match="aggregate_pool"):
+        ModelConfig(aggregate_pool=(0, 3))
 
 
 def test_delta_output_is_not_bounded_by_training() -> None:

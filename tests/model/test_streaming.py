@@ -57,11 +57,14 @@ def _stream(predictor, images, states, given) -> tuple[np.ndarray, list[bool]]:
     return np.array(outs), ready
 
 
-@pytest.mark.parametrize("ablation", [None, *ABLATIONS, "delta_output"])
+VARIANTS = {"delta_output": dict(delta_output=True), "pooled": dict(aggregate_pool=(2, 2))}
+
+
+@pytest.mark.parametrize("ablation", [None, *ABLATIONS, *VARIANTS])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_streaming_equals_full_clip(ablation: str | None, seed: int) -> None:
     torch.manual_seed(seed)
-    cfg = tiny_config(delta_output=True) if ablation == "delta_output" else \
+    cfg = tiny_config(**VARIANTS[ablation]) if ablation in VARIANTS else \
         tiny_config(ablation=ablation)
     model = DeepSteering(cfg).eval()
     images, states, given = _drive(seed, 40)
