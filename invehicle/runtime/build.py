@@ -26,9 +26,9 @@ from pathlib import Path
 import can
 
 from .. import __version__
-from ..bus.spec import open_bus
+from ..bus.spec import open_bus, parse_bus_spec
 from ..camera.frame import CameraSource
-from ..camera.registry import open_camera
+from ..camera.registry import open_camera, parse_camera_spec
 from ..control.limits import load_safety_config
 from ..control.safety import Safety
 from ..errors import ConfigError
@@ -79,6 +79,8 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
         raise ConfigError(f"--engage {cfg.engage!r}: expected one of {', '.join(ENGAGE_MODES)}")
     if not cfg.max_gap_s > 0:
         raise ConfigError(f"max gap must be positive, got {cfg.max_gap_s}")
+    parse_bus_spec(cfg.bus)  # syntax errors before anything is loaded or opened
+    parse_camera_spec(cfg.camera)
     profile = load_profile(cfg.vehicle)
     scheduling = realtime_process() if cfg.realtime else "normal"  # before any thread
     safety_cfg = load_safety_config(cfg.safety, auto_engage=cfg.engage == "auto")
