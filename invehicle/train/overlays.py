@@ -59,7 +59,8 @@ def write_overlays(model: nn.Module, seq: Sequence, indices: list[int], out_dir:
         cv2.imwrite(str(path), over)
         written.append(path)
         angle = seq.labels[i, 2]
-        text = f"frame {i}, angle {angle:+.3f} rad" if np.isfinite(angle) else f"frame {i}"
+        where = f"{seq.name} frame {i}"
+        text = f"{where}, angle {angle:+.3f} rad" if np.isfinite(angle) else where
         rows.append(np.hstack([_caption(_original(seq, i), text), over]))
     if grid is not None and rows:
         grid.parent.mkdir(parents=True, exist_ok=True)

@@ -249,7 +249,26 @@ def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], te
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(t.ckpt, dest)
                 write_card(dest, t, by_name, rows, command, title)
+                if dest.name.startswith("deep_steering"):
+                    _saliency_figure(dest, test, base, doc.parent / f"saliency_{key}.png")
     return rows
+
+
+def _saliency_figure(ckpt: Path, test: list[str], base: TrainRequest, path: Path) -> Path:
+    """VisualBackProp overlays of three held-out frames: the sharpest left and right turns
+    and the straightest stretch (chosen from the labels, so the figure is reproducible)."""
+    from .overlays import write_overlays
+
+    model, _ = load_model(ckpt)
+    seqs = cached_data(test, _pre(model)) if test else \
+        load_split(replace(base, model="deep_steering"), model)[1]
+    seq = max(seqs, key=len)
+    start = getattr(model.config, "receptive_frames", 1)
+    angle = seq.labels[start:, 2]
+    picks = [int(np.nanargmax(angle)), int(np.nanargmin(np.abs(angle))), int(np.nanargmin(angle))]
+    write_overlays(model, seq, [start + i for i in picks], path.parent / "saliency", grid=path)
+    shutil.rmtree(path.parent / "saliency", ignore_errors=True)  # the grid is what docs keep
+    return path
 
 
 def _sim_drives(root: Path) -> tuple[list[str], list[str]]:
