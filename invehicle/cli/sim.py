@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import signal
 import sys
 from pathlib import Path
@@ -140,7 +141,7 @@ def _generate(args: argparse.Namespace) -> int:
 
     if args.jobs < 1:
         raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
-    command = "invehicle sim " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "sim generate"
+    command = "invehicle " + shlex.join(sys.argv[1:])
     result = generate_drive(args.output, minutes=args.minutes, seed=args.seed,
                             calib=_calib(args.size), jobs=args.jobs, progress=not args.quiet,
                             command=command)
