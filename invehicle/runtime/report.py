@@ -148,14 +148,14 @@ def plot_angles(run_dir: str | Path, out: str | Path, profile: VehicleProfile,
     ax = fig.subplots()
     if len(t_bus):
         ax.plot(t_bus - t0, np.degrees(a_bus), color="0.35", lw=1.0, label="measured (bus)")
+    if frames.rows and "pred_angle" in frames.columns:
+        ax.plot(frames["t_frame"] - t0, np.degrees(frames["pred_angle"]), ".", ms=1.5,
+                color="tab:blue", alpha=0.5, label="model prediction")
     if cmds.rows:
         t, on = cmds["t_sent"] - t0, cmds["enable"] == 1
-        ax.plot(t, np.where(on, cmds["angle_deg"], np.nan), color="tab:red", lw=1.0,
-                label="commanded (enable=1)")
+        ax.plot(t, np.where(on, cmds["angle_deg"], np.nan), color="tab:red", lw=1.2,
+                zorder=3, label="commanded (enable=1; shaded: engaged)")
         _shade(ax, t, on)
-    if frames.rows and "pred_angle" in frames.columns:
-        ax.plot(frames["t_frame"] - t0, np.degrees(frames["pred_angle"]), ".", ms=2,
-                color="tab:blue", label="model prediction")
     ax.set_xlabel("time since start (s)")
     ax.set_ylabel("steering-wheel angle (deg)")
     ax.set_title(title or f"{run_dir.name}: commanded vs measured angle")
