@@ -52,15 +52,26 @@ def face_level(normal: np.ndarray, light: Light) -> float:
     return float(sky + light.sun * max(0.0, float(normal @ sun)))
 
 
-def _normal(pts: np.ndarray) -> np.ndarray:
-    """Unit normal of a planar face from its first vertices (plain floats: called per face)."""
-    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = pts[0].tolist(), pts[1].tolist(), pts[2].tolist()
-    ux, uy, uz, vx, vy, vz = bx - ax, by - ay, bz - az, cx - ax, cy - ay, cz - az
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    length = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if length < 1e-9 and len(pts) > 3:
-        return _normal(pts[[0, 2, 3]])
-    return np.array([nx, ny, nz]) / max(length, 1e-9)
+class _FaceTable:
+    """Index arrays of a faces dict, computed once per dict (faces are a few fixed shapes)."""
+
+    __slots__ = ("names", "lists", "first")
+
+    def __init__(self, faces: dict[str, tuple[int, ...]]) -> None:
+        self.names = list(faces)
+        self.lists = [list(faces[n]) for n in self.names]
+        self.first = np.array([[f[0], f[1], f[2]] for f in self.lists])
+
+
+_TABLES: dict[tuple, _FaceTable] = {}  # one entry per distinct shape (a handful)
+
+
+def _table(faces: dict[str, tuple[int, ...]]) -> _FaceTable:
+    key = tuple(faces.items())
+    table = _TABLES.get(key)
+    if table is None:
+        table = _TABLES[key] = _FaceTable(faces)
+    return table
 
 
 def draw_solid(img: np.ndarray, cam: PinholeCamera, pose: CameraPose, verts: np.ndarray,
@@ -70,30 +81,35 @@ def draw_solid(img: np.ndarray, cam: PinholeCamera, pose: CameraPose, verts: np.
     """Draw the camera-facing faces; returns their outward unit normals by name.
 
     ``colours`` maps face name (or "*") to a base BGR colour; ``shade`` scales the light (e.g.
-    inside a tunnel). Faces with no colour are skipped but still reported. The vertices are
-    transformed once; only faces crossing the near plane are clipped separately.
+    inside a tunnel). Faces with no colour are skipped but still reported. Vertices, normals
+    and the facing test are computed for all faces at once; only faces crossing the near
+    plane are clipped separately.
     """
+    table = _table(faces)
     eye = np.array([pose.x, pose.y, cam.h])
     xc, yc, zc = cam.to_camera(pose, verts[:, 0], verts[:, 1], verts[:, 2])
     u, v = cam.to_pixels(xc, yc, zc)
     pix = np.stack([np.rint(u * cam.ONE), np.rint(v * cam.ONE)], 1).astype(np.int32)
     front = zc >= NEAR_M
+    p0, p1, p2 = verts[table.first[:, 0]], verts[table.first[:, 1]], verts[table.first[:, 2]]
+    normals = np.cross(p1 - p0, p2 - p0)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-9)
+    facing = np.einsum("ij,ij->i", normals, p0 - eye) < 0.0  # any point of a face's plane
     shown = {}
-    for name, idx in faces.items():
+    for k in np.nonzero(facing)[0]:
+        name = table.names[k]
         if only is not None and name not in only:
             continue
-        sel = list(idx)
-        pts = verts[sel]
-        normal = _normal(pts)
-        if float(normal @ (pts.mean(axis=0) - eye)) >= 0.0:
-            continue  # faces away from the camera
+        normal = normals[k]
         shown[name] = normal
         base = colours.get(name, colours.get("*"))
         if base is None:
             continue
+        sel = table.lists[k]
         if front[sel].all():
             poly = pix[sel]
         else:
+            pts = verts[sel]
             poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
             if poly is None:
                 continue
