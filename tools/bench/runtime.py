@@ -175,9 +175,11 @@ def main() -> int:
     parser.add_argument("--checkpoint", default=str(project_root() / "models" /
                                                     "deep_steering_sim.pt"))
     parser.add_argument("--drive", help="drive folder to replay (default: generate one)")
-    parser.add_argument("--minutes", type=float, default=0.5, help="generated drive length")
+    parser.add_argument("--minutes", type=float, default=1 / 3, help="generated drive length")
     parser.add_argument("--seed", type=int, default=1300, help="generated drive's seed")
-    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="replays per predictor (each starts at a new phase between the "
+                             "camera and the 20 ms command grid)")
     parser.add_argument("--bus", help="bus spec (default: a udp_multicast group per run)")
     parser.add_argument("--no-realtime", action="store_true",
                         help="run the runtime without --realtime")
