@@ -254,6 +254,13 @@ class Runtime:
 
     # -- camera thread -----------------------------------------------------------------------
     def _camera_loop(self) -> None:
+        try:
+            self._camera_frames()
+        except Exception:  # a bug: the thread ends, its input ages and the safety layer faults
+            self.counts["thread_died"] += 1
+            log.exception("runtime: the camera thread died (steering will time out)")
+
+    def _camera_frames(self) -> None:
         while not self._stop.is_set():
             started = time.monotonic()
             try:
@@ -288,6 +295,13 @@ class Runtime:
 
     # -- model thread ------------------------------------------------------------------------
     def _model_loop(self) -> None:
+        try:
+            self._model_frames()
+        except Exception:  # a bug: the thread ends, its input ages and the safety layer faults
+            self.counts["thread_died"] += 1
+            log.exception("runtime: the model thread died (steering will time out)")
+
+    def _model_frames(self) -> None:
         last_t: float | None = None
         while not self._stop.is_set():
             item = self._mailbox.take(timeout=0.1)

@@ -90,8 +90,8 @@ def bus_angles(run_dir: str | Path, profile: VehicleProfile) -> tuple[np.ndarray
         if not msg.is_rx:
             continue  # our own commands
         for update in fields:
-            updates.append(update)
-            if update.field == "angle":
+            if update.field == "angle":  # the track needs nothing else (and smooths faster)
+                updates.append(update)
                 times.append(update.t)
                 angles.append(update.value)
     track = OfflineTrack.from_updates(updates) if len(times) >= 2 else None
