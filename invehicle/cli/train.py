@@ -19,7 +19,7 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
-    if w < 8 or h < 8:
+    if w < 1 or h < 1:
         raise argparse.ArgumentTypeError(f"size too small: {text!r}")
     return w, h
 
@@ -83,6 +83,12 @@ def add_subparser(subparsers) -> None:
     g.add_argument("--clip-grad", type=float, default=15.0)
     g.add_argument("--aux-weight", type=float, default=0.1)
     g.add_argument("--run-windows", type=int, default=16)
+    g.add_argument("--aggregate-pool", type=_size, metavar="WxH",
+                   help="average-pool every scale to at most WxH cells before its FC-128 "
+                        "(not in the paper; fewer parameters)")
+    g.add_argument("--delta-output", action="store_true",
+                   help="the head predicts the change from the fed-back state (not in the "
+                        "paper; used for measured feedback)")
     g.add_argument("--fc-dropout", type=float)
     g.add_argument("--conv-dropout", type=float)
     g.add_argument("--seed", type=int, default=0)
@@ -104,6 +110,10 @@ def _overrides(args: argparse.Namespace) -> dict:
     for name in ("crop_top", "fc_dropout", "conv_dropout"):
         if getattr(args, name) is not None:
             out[name] = getattr(args, name)
+    if args.aggregate_pool:
+        out["aggregate_pool"] = (args.aggregate_pool[1], args.aggregate_pool[0])  # (h, w)
+    if args.delta_output:
+        out["delta_output"] = True
     return out
 
 
@@ -118,8 +128,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.model == "pilotnet" and (args.ablation or args.input_size):
-        raise ConfigError("--ablation and --input-size apply to deep_steering only")
+    if args.model == "pilotnet" and (args.ablation or args.input_size or args.aggregate_pool
+                                     or args.delta_output):
+        raise ConfigError("--ablation, --input-size, --aggregate-pool and --delta-output apply "
+                          "to deep_steering only")
     mirror, phases = args.mirror
     recipe = TrainConfig(epochs=args.epochs, lr=args.lr, weight_decay=args.weight_decay,
                          batch=args.batch, frame_batch=args.frame_batch,

@@ -171,3 +171,14 @@ def test_mirror_three_phase_schedule() -> None:
     both = Trainer(DeepSteering(tiny_config()), Normaliser(), [seq], [],
                    TrainConfig(mirror="mix"), Path("unused")).epoch_data(0)
     assert both[1] == "mix" and len(both[0]) == 2
+
+
+def test_cli_model_switches() -> None:
+    from invehicle.cli import build_parser
+    from invehicle.cli.train import _overrides
+
+    args = build_parser().parse_args(["train", "--data", "udacity:x", "-o", "y",
+                                      "--aggregate-pool", "8x4", "--delta-output",
+                                      "--input-size", "160x80", "--crop-top", "0.4"])
+    assert _overrides(args) == {"width": 160, "height": 80, "crop_top": 0.4,
+                                "aggregate_pool": (4, 8), "delta_output": True}
