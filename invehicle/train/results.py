@@ -196,8 +196,29 @@ def _section(title: str, rows: list[EvalRow], trained: list[Trained], command: s
     lines = [f"## {title}", "",
              f"Made {_dt.date.today().isoformat()} on {machine()} (no GPU), under nice, by:", "",
              "```sh", command, "```", "", rows_to_markdown(rows, extra), *notes, "",
+             *_comparisons(rows, [t.entry.name for t in trained]), "",
+             "Train times are wall-clock with two entries training in parallel (one torch "
+             "thread each) on a 2-core machine shared with other jobs.", "",
              f"![angle curve]({figure})", ""]
     return "\n".join(lines)
+
+
+def _comparisons(rows: list[EvalRow], trained: list[str]) -> list[str]:
+    """Sentences computed from the table (so they stay true when the numbers change)."""
+    by = {r.name: r.rmse for r in rows if r.rmse is not None}
+    out = []
+    ds = by.get("deep_steering")
+    if ds is not None:
+        for other in ("PilotNet", "Zero", "Hold"):
+            if other in by:
+                verdict = "below" if ds < by[other] else "not below"
+                out.append(f"deep_steering's angle RMSE is {ds / by[other]:.2f}x {other}'s "
+                           f"({verdict}).")
+    named = [n for n in trained if n in by]
+    if named:
+        best = min(named, key=by.__getitem__)
+        out.append(f"Lowest RMSE among the trained models: {best} ({by[best]:.4f} rad).")
+    return [" ".join(out)] if out else []
 
 
 def _last_rmse(t: Trained) -> str:
