@@ -29,7 +29,7 @@ from ._common import positive_float
 
 NAME = "demo"
 RELEASED = "deep_steering_sim.pt"
-DEFAULT_SEED = 1000  # held out: the released model is trained on seeds below 1000
+DEFAULT_SEED = 1000  # held out: the model is trained on seeds 101-104, selected on 201
 
 
 def add_subparser(subparsers) -> None:
