@@ -339,8 +339,10 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.threads:
         torch.set_num_threads(args.threads)
+    given = sys.argv[1:] if argv is None else argv
+    # --reuse only skips retraining what this command already trained: not part of the recipe
     command = "nice python -m invehicle.train.results " + shlex.join(
-        sys.argv[1:] if argv is None else argv)
+        [a for a in given if a != "--reuse"])
     out = args.out or project_root() / "runs" / "results" / args.suite
     if args.suite == "hmb3":
         entries, key, title = HMB3_ENTRIES, "hmb3", "HMB_3 (real frames), validation part"
