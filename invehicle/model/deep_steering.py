@@ -74,6 +74,12 @@ class DeepSteering(nn.Module):
         n_fb = len(FIELDS) if config.feedback else 0
         self.lstm = nn.LSTMCell(config.feature_dim + n_fb, config.lstm_hidden)
         self.head = nn.Linear(config.feature_dim + config.lstm_hidden + n_fb, len(FIELDS))
+        if config.delta_output:
+            # Start as Hold: no direct path from y_{t-1} into its own change. Otherwise the
+            # autoregressive unroll is y_t = (I + W) y_{t-1} + ..., which grows exponentially
+            # over a few hundred frames for a random W and swamps the loss.
+            with torch.no_grad():
+                self.head.weight[:, -n_fb:] = 0.0
         self.register_buffer("feedback_mask", torch.ones(len(FIELDS)))
 
     # ----------------------------------------------------------------- state

@@ -56,8 +56,8 @@ log = logging.getLogger(__name__)
 # the same augmentation and averaging, so the comparison stays fair.
 DS_RECIPE = TrainConfig(epochs=25, lr=3e-4, mirror="mix", ema=0.99)
 PILOTNET_RECIPE = TrainConfig(epochs=20, lr=3e-4, frame_batch=32, mirror="mix", ema=0.99)
-SIM_DS_RECIPE = TrainConfig(epochs=8, lr=3e-4, ema=0.99)
-SIM_PILOTNET_RECIPE = TrainConfig(epochs=8, lr=3e-4, frame_batch=32, ema=0.99)
+SIM_DS_RECIPE = TrainConfig(epochs=5, lr=3e-4, ema=0.99)
+SIM_PILOTNET_RECIPE = TrainConfig(epochs=4, lr=3e-4, frame_batch=32, ema=0.99)
 
 
 @dataclass

@@ -108,3 +108,15 @@ def test_delta_output_is_not_bounded_by_training() -> None:
     with pytest.raises(ModelError, match="delta_output needs"):
         ModelConfig(feedback=False, delta_output=True)
     assert not preset("cpu", ablation="no_feedback", delta_output=True).delta_output
+
+
+def test_delta_output_starts_as_hold_and_stays_bounded_autoregressively() -> None:
+    """A fresh delta_output model fed its own output for 300 frames does not blow up."""
+    torch.manual_seed(0)
+    model = DeepSteering(preset("cpu", delta_output=True)).eval()
+    assert model.head.weight[:, -3:].abs().sum() == 0
+    cfg = model.config
+    clip = torch.rand(1, 3, 300 + cfg.receptive_frames - 1, cfg.height, cfg.width) * 2 - 1
+    with torch.no_grad():
+        out, _ = model(clip)
+    assert torch.isfinite(out).all() and out.abs().max() < 100
