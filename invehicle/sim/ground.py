@@ -196,7 +196,7 @@ class GroundPainter:
             return
         period = look.dash_m + look.gap_m
         first = math.floor((s_cam - 2.0) / period) * period
-        starts = np.arange(first, s_cam + 160.0, period)
+        starts = np.arange(first, s_cam + 130.0, period)
         s0 = np.tile(starts, len(lines))
         d = np.repeat(np.array(lines), len(starts))
         s1 = s0 + look.dash_m
@@ -209,7 +209,7 @@ class GroundPainter:
     def _fill_patches(self, img, pose: CameraPose, s_cam: float, level: float,
                       light: Light) -> None:
         p = self.scene.patches
-        win = p.window(s_cam - 30.0, s_cam + 120.0)
+        win = p.window(s_cam - 30.0, s_cam + 90.0)
         if win.start == win.stop:
             return
         s0, d, length, width, tone = (p[k][win] for k in ("s", "d", "length", "width", "tone"))

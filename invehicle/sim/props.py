@@ -36,6 +36,7 @@ class PropPainter:
 
     def __init__(self, cam: PinholeCamera, scene: Scene) -> None:
         self.cam, self.scene = cam, scene
+        self._house_geometry: tuple | None = None  # built on first use (static per scene)
 
     def collect(self, pose: CameraPose, s_cam: float, light: Light,
                 haze_m: float) -> list[Drawable]:
@@ -199,59 +200,39 @@ class PropPainter:
         if found is None:
             return
         hs, idx, depth = found
-        for i, z in zip(idx, depth, strict=True):
-            out.append((float(z) + 4.0, self._house_fn(pose, hs, int(i), float(z), light,
-                                                        haze_m)))
+        if self._house_geometry is None:
+            self._house_geometry = _house_geometry(self.scene)
+        verts, windows, sides = self._house_geometry
+        flat = verts[idx].reshape(-1, 3)  # every house in view projected in one step
+        xc, yc, zc = self.cam.to_camera(pose, flat[:, 0], flat[:, 1], flat[:, 2])
+        u, v = self.cam.to_pixels(xc, yc, zc)
+        pix = np.empty((len(flat), 2), np.int32)
+        pix[:, 0], pix[:, 1] = np.rint(u * _ONE), np.rint(v * _ONE)
+        pix, front = pix.reshape(len(idx), 10, 2), (zc >= NEAR_M).reshape(len(idx), 10)
+        for k, (i, z) in enumerate(zip(idx, depth, strict=True)):
+            i = int(i)
+            wall = _HOUSE_WALLS[int(hs["colour"][i] * len(_HOUSE_WALLS)) % len(_HOUSE_WALLS)]
+            roof = _ROOFS[int(hs["roof"][i] * len(_ROOFS)) % len(_ROOFS)]
+            glass = windows[i] if z < 90.0 else None  # windows are a few pixels beyond
+            out.append((float(z) + 4.0, self._house_fn(
+                pose, verts[i], (pix[k], front[k]), _HOUSE_FACES[sides[i] > 0], wall, roof,
+                glass, 1.0 - math.exp(-float(z) / haze_m), light)))
 
-    def _house_fn(self, pose, hs, i: int, z: float, light: Light, haze_m: float):
-        road = self.scene.road
-        haze = 1.0 - math.exp(-z / haze_m)
-        s, d, wdt, dep, hgt = (hs[k][i] for k in ("s", "d", "width", "depth", "height"))
-        side = 1.0 if d > 0 else -1.0
-        ss = np.array([s - wdt / 2, s - wdt / 2, s + wdt / 2, s + wdt / 2])
-        dd = d + side * np.array([0.0, dep, dep, 0.0])  # near edge first, facing the road
-        gx, gy = road.to_world(ss, dd)
-        ridge = hgt + 0.35 * dep
-        rx, ry = road.to_world(np.array([s - wdt / 2, s + wdt / 2]), np.full(2, d + side * dep / 2))
-        verts = np.array([[gx[0], gy[0], 0], [gx[1], gy[1], 0], [gx[2], gy[2], 0],
-                          [gx[3], gy[3], 0], [gx[0], gy[0], hgt], [gx[1], gy[1], hgt],
-                          [gx[2], gy[2], hgt], [gx[3], gy[3], hgt],
-                          [rx[0], ry[0], ridge], [rx[1], ry[1], ridge]])
-        # counter-clockwise from outside for a house left of the road; mirrored on the right
-        faces = {"front": (0, 3, 7, 4), "back": (1, 5, 6, 2), "end0": (0, 4, 8, 5, 1),
-                 "end1": (3, 2, 6, 9, 7), "roof_f": (4, 7, 9, 8), "roof_b": (5, 8, 9, 6)}
-        if side < 0:
-            faces = {k: tuple(reversed(v)) for k, v in faces.items()}
-        wall = _HOUSE_WALLS[int(hs["colour"][i] * len(_HOUSE_WALLS)) % len(_HOUSE_WALLS)]
-        roof = _ROOFS[int(hs["roof"][i] * len(_ROOFS)) % len(_ROOFS)]
+    def _house_fn(self, pose, verts, projected, faces, wall, roof, windows, haze: float,
+                  light: Light):
         colours = {"front": wall, "back": wall, "end0": wall, "end1": wall,
                    "roof_f": roof, "roof_b": roof}
-        win = self._windows(pose, s, d, wdt, hgt, side)
 
         def draw(img: np.ndarray) -> None:
+            # walls are listed before the roof, so the roof is drawn over them
             shown = draw_solid(img, self.cam, pose, verts, faces, colours, light, haze,
-                               only=("front", "back", "end0", "end1"))
-            draw_solid(img, self.cam, pose, verts, faces, colours, light, haze,
-                       only=("roof_f", "roof_b"))
-            if "front" in shown:
+                               projected=projected)
+            if windows is not None and "front" in shown:
                 glass = lit((70, 60, 50), light.ambient * 1.2, light, haze)
-                for poly in win:
+                for poly in self.cam.polygons(pose, windows[..., 0], windows[..., 1],
+                                              windows[..., 2]):
                     cv2.fillConvexPoly(img, poly, glass, cv2.LINE_AA, _S)
         return draw
-
-    def _windows(self, pose, s: float, d: float, wdt: float, hgt: float,
-                 side: float) -> list[np.ndarray]:
-        road, out = self.scene.road, []
-        n = max(1, int(wdt / 4.0))
-        for k in range(n):
-            c = s - wdt / 2 + (k + 0.5) * wdt / n
-            ss = np.array([c - 0.6, c + 0.6, c + 0.6, c - 0.6])
-            x, y = road.to_world(ss, np.full(4, d - side * 0.02))
-            zz = np.array([hgt * 0.35, hgt * 0.35, hgt * 0.35 + 1.1, hgt * 0.35 + 1.1])
-            poly = self.cam.polygon(pose, x, y, zz)
-            if poly is not None:
-                out.append(poly)
-        return out
 
     # --- guard rails (drawn before the other props: they hug the road) ----------------------
     def draw_guardrails(self, img: np.ndarray, pose: CameraPose, s_cam: float, light: Light,
@@ -274,7 +255,7 @@ class PropPainter:
             if lo is not None:
                 cv2.fillPoly(img, [lo], colour, cv2.LINE_AA, _S)
             post = lit((90, 95, 100), level, light, 0.2)
-            near = ss < s_cam + 45.0  # posts farther away are below a pixel
+            near = ss < s_cam + 30.0  # posts farther away are about a pixel: the rail shows
             xc, yc, zc = self.cam.to_camera(pose, np.repeat(x[near], 2).reshape(-1, 2),
                                             np.repeat(y[near], 2).reshape(-1, 2),
                                             np.array([0.0, 0.6]))
@@ -284,6 +265,41 @@ class PropPainter:
             width = np.maximum(1, (0.12 * self.cam.fx / zc[ok, 0]).astype(int))
             for w in np.unique(width):  # one polylines call per line width
                 cv2.polylines(img, list(pts[width == w]), False, post, int(w), cv2.LINE_8, _S)
+
+
+# counter-clockwise from outside for a house left of the road (d > 0); mirrored on the right.
+# Vertices: ground near-left, far-left, far-right, near-right (near = the road side), the same
+# at the eaves, then the two ends of the ridge.
+_FACES_LEFT = {"front": (0, 3, 7, 4), "back": (1, 5, 6, 2), "end0": (0, 4, 8, 5, 1),
+               "end1": (3, 2, 6, 9, 7), "roof_f": (4, 7, 9, 8), "roof_b": (5, 8, 9, 6)}
+_HOUSE_FACES = {True: _FACES_LEFT,
+                False: {k: tuple(reversed(v)) for k, v in _FACES_LEFT.items()}}
+
+
+def _house_geometry(scene: Scene) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+    """World vertices (N, 10, 3) of every house, their front windows (n, 4, 3) each, and
+    which side of the road they stand on; houses do not move, so this is done once."""
+    h, road = scene.houses, scene.road
+    s, d, w, dep, hgt = (h[k] for k in ("s", "d", "width", "depth", "height"))
+    side = np.where(d > 0, 1.0, -1.0)
+    ss = np.stack([s - w / 2, s - w / 2, s + w / 2, s + w / 2, s - w / 2, s + w / 2], 1)
+    dd = np.stack([d, d + side * dep, d + side * dep, d, d + side * dep / 2,
+                   d + side * dep / 2], 1)
+    x, y = road.to_world(ss, dd)
+    z4 = np.zeros((len(s), 4))
+    verts = np.concatenate([np.stack([x[:, :4], y[:, :4], z4], -1),
+                            np.stack([x[:, :4], y[:, :4], z4 + hgt[:, None]], -1),
+                            np.stack([x[:, 4:], y[:, 4:], np.repeat(
+                                (hgt + 0.35 * dep)[:, None], 2, 1)], -1)], axis=1)
+    windows = []
+    for i in range(len(s)):
+        n = max(1, int(w[i] / 4.0))
+        c = s[i] - w[i] / 2 + (np.arange(n) + 0.5) * w[i] / n
+        ws = c[:, None] + np.array([-0.6, 0.6, 0.6, -0.6])[None, :]
+        wx, wy = road.to_world(ws, np.full_like(ws, d[i] - side[i] * 0.02))
+        wz = np.broadcast_to(np.array([0.0, 0.0, 1.1, 1.1]) + hgt[i] * 0.35, ws.shape)
+        windows.append(np.stack([wx, wy, wz], -1))
+    return verts, windows, side
 
 
 def _pole_draw(u: np.ndarray, v: np.ndarray, w: float, arm_px, wires, colour, wire_c):

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 from .ground import LIT
@@ -55,7 +54,7 @@ class ShadowCaster:
 
     def _trees(self, out, pose, s_cam, reach, away, light: Light, level: int) -> None:
         t = self.scene.trees
-        win = t.window(s_cam - 20.0, s_cam + 90.0)
+        win = t.window(s_cam - 20.0, s_cam + 75.0)
         if win.start == win.stop:
             return
         stretch = min(1.0 / max(math.sin(light.sun_elev), 0.1), 4.0)
@@ -108,36 +107,43 @@ class ShadowCaster:
 
     def _houses(self, out, pose, s_cam, reach, away, level: int) -> None:
         h = self.scene.houses
-        win = h.window(s_cam - 30.0, s_cam + 120.0)
-        road = self.scene.road
-        ax, ay = away
-        for i in range(win.start, win.stop):
-            s, d = h["s"][i], h["d"][i]
-            hw, hd = h["width"][i] / 2, h["depth"][i] / 2
-            side = 1.0 if d > 0 else -1.0
-            ss = np.array([s - hw, s + hw, s + hw, s - hw])
-            dd = d + side * np.array([-hd, -hd, hd, hd])
-            x, y = road.to_world(ss, dd)
-            shift = min(h["height"][i] * reach, _MAX_REACH_M)
-            self._add(out, pose, *_hull(np.concatenate([x, x + ax * shift]),
-                                        np.concatenate([y, y + ay * shift])), level)
+        win = h.window(s_cam - 30.0, s_cam + 100.0)
+        if win.start == win.stop:
+            return
+        s, d = h["s"][win], h["d"][win]
+        hw, hd = h["width"][win][:, None] / 2, h["depth"][win][:, None] / 2
+        side = np.where(d > 0, 1.0, -1.0)[:, None]
+        ss = s[:, None] + hw * np.array([-1.0, 1.0, 1.0, -1.0])
+        dd = d[:, None] + side * hd * np.array([-1.0, -1.0, 1.0, 1.0])
+        x, y = self.scene.road.to_world(ss, dd)  # footprints, all houses at once
+        shift = np.minimum(h["height"][win] * reach, _MAX_REACH_M)
+        sx, sy = _prism_shadow(x, y, away[0] * shift, away[1] * shift)
+        for poly in self.cam.polygons(pose, sx, sy, 0.0):
+            out.append((poly, level))
 
     def _cars(self, out, pose, cars: list[CarView], light: Light, level: int,
               crisp: bool) -> None:
+        if not cars:
+            return
+        heading = np.array([c.heading for c in cars])[:, None]
+        cx, cy = np.array([c.x for c in cars])[:, None], np.array([c.y for c in cars])[:, None]
+        hl = np.array([c.length / 2 + 0.1 for c in cars])[:, None]
+        hw = np.array([c.width / 2 + 0.05 for c in cars])[:, None]
+        fx, fy = hl * np.array([1.0, -1.0, -1.0, 1.0]), hw * np.array([1.0, 1.0, -1.0, -1.0])
+        x = cx + fx * np.cos(heading) - fy * np.sin(heading)
+        y = cy + fx * np.sin(heading) + fy * np.cos(heading)
+        if crisp:
+            near = (cx[:, 0] - pose.x) ** 2 + (cy[:, 0] - pose.y) ** 2 < 90.0 ** 2
+            if near.any():
+                height = np.array([c.height for c in cars])[near]
+                reach = np.minimum(height * 0.6 / math.tan(light.sun_elev), 12.0)
+                sx, sy = _prism_shadow(x[near], y[near], -math.cos(light.sun_az) * reach,
+                                       -math.sin(light.sun_az) * reach)
+                for poly in self.cam.polygons(pose, sx, sy, 0.0):
+                    out.append((poly, level))
         contact = int(LIT * 0.35)
-        for car in cars:
-            c, s = math.cos(car.heading), math.sin(car.heading)
-            hl, hw = car.length / 2 + 0.1, car.width / 2 + 0.05
-            fx = np.array([hl, -hl, -hl, hl])
-            fy = np.array([hw, hw, -hw, -hw])
-            x = car.x + fx * c - fy * s
-            y = car.y + fx * s + fy * c
-            if crisp and (car.x - pose.x) ** 2 + (car.y - pose.y) ** 2 < 90.0 ** 2:
-                reach = min(car.height * 0.6 / math.tan(light.sun_elev), 12.0)
-                ax, ay = -math.cos(light.sun_az) * reach, -math.sin(light.sun_az) * reach
-                self._add(out, pose, *_hull(np.concatenate([x, x + ax]),
-                                            np.concatenate([y, y + ay])), level)
-            self._add(out, pose, x, y, contact)
+        for poly in self.cam.polygons(pose, x, y, 0.0):  # contact shadows, in one step
+            out.append((poly, contact))
 
     def _tunnels(self, out, pose, s_cam: float, light: Light) -> None:
         scene = self.scene
@@ -159,9 +165,13 @@ class ShadowCaster:
             self._add(out, pose, np.concatenate([xr, xl]), np.concatenate([yr, yl]), value)
 
 
-def _hull(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Convex hull of a few ground points in metres (cv2.convexHull takes float32 points)."""
-    ox, oy = float(x.mean()), float(y.mean())  # keep float32 precise far from the origin
-    pts = np.stack([x - ox, y - oy], 1).astype(np.float32)
-    hull = cv2.convexHull(pts)[:, 0, :].astype(np.float64)
-    return hull[:, 0] + ox, hull[:, 1] + oy
+def _prism_shadow(x: np.ndarray, y: np.ndarray, tx: np.ndarray,
+                  ty: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ground shadow of upright prisms with footprints (n, 4), cast by (tx, ty) each: the
+    footprint and the parallelogram each edge sweeps (their union is the shadow; overlaps do
+    not matter in a light mask). Returns (5n, 4) polygon corners."""
+    tx, ty = np.asarray(tx, float).reshape(-1, 1), np.asarray(ty, float).reshape(-1, 1)
+    nx, ny = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    px = np.stack([x, nx, nx + tx, x + tx], axis=2).reshape(-1, 4)
+    py = np.stack([y, ny, ny + ty, y + ty], axis=2).reshape(-1, 4)
+    return np.concatenate([x, px]), np.concatenate([y, py])

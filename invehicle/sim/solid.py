@@ -15,7 +15,8 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
-__all__ = ["box_vertices", "BOX_FACES", "face_level", "draw_solid", "local_to_world"]
+__all__ = ["box_vertices", "BOX_FACES", "face_level", "draw_solid", "draw_solids",
+           "local_to_world"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
 # every face is listed counter-clockwise as seen from outside
@@ -76,43 +77,68 @@ def _table(faces: dict[str, tuple[int, ...]]) -> _FaceTable:
 
 def draw_solid(img: np.ndarray, cam: PinholeCamera, pose: CameraPose, verts: np.ndarray,
                faces: dict[str, tuple[int, ...]], colours: dict[str, tuple], light: Light,
-               haze: float, only: tuple[str, ...] | None = None,
-               shade: float = 1.0) -> dict[str, np.ndarray]:
-    """Draw the camera-facing faces; returns their outward unit normals by name.
+               haze: float, shade: float = 1.0,
+               projected: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """Draw one solid's camera-facing faces; returns their outward unit normals by name.
 
     ``colours`` maps face name (or "*") to a base BGR colour; ``shade`` scales the light (e.g.
-    inside a tunnel). Faces with no colour are skipped but still reported. Vertices, normals
-    and the facing test are computed for all faces at once; only faces crossing the near
-    plane are clipped separately.
+    inside a tunnel). Faces with no colour are skipped but still reported. ``projected``: the
+    vertices' fixed-point pixels and in-front flags, if the caller projected them already.
     """
-    table = _table(faces)
+    return draw_solids(img, cam, pose, [(verts, faces, colours)], light, haze, shade,
+                       projected)[0]
+
+
+def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
+                solids: list[tuple[np.ndarray, dict[str, tuple[int, ...]], dict[str, tuple]]],
+                light: Light, haze: float, shade: float = 1.0,
+                projected: tuple[np.ndarray, np.ndarray] | None = None,
+                ) -> list[dict[str, np.ndarray]]:
+    """Draw several solids in order (lower ones first); all their vertices are projected in
+    one step and every face's normal and facing test is vectorised (plain array arithmetic:
+    np.cross costs more than the whole test on arrays this small). Only faces crossing the
+    near plane are clipped separately."""
+    if projected is None:
+        allv = np.concatenate([v for v, _, _ in solids]) if len(solids) > 1 else solids[0][0]
+        xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
+        u, v = cam.to_pixels(xc, yc, zc)
+        pix = np.empty((len(allv), 2), np.int32)
+        pix[:, 0] = np.rint(u * cam.ONE)
+        pix[:, 1] = np.rint(v * cam.ONE)
+        front = zc >= NEAR_M
+    else:
+        pix, front = projected
     eye = np.array([pose.x, pose.y, cam.h])
-    xc, yc, zc = cam.to_camera(pose, verts[:, 0], verts[:, 1], verts[:, 2])
-    u, v = cam.to_pixels(xc, yc, zc)
-    pix = np.stack([np.rint(u * cam.ONE), np.rint(v * cam.ONE)], 1).astype(np.int32)
-    front = zc >= NEAR_M
-    p0, p1, p2 = verts[table.first[:, 0]], verts[table.first[:, 1]], verts[table.first[:, 2]]
-    normals = np.cross(p1 - p0, p2 - p0)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-9)
-    facing = np.einsum("ij,ij->i", normals, p0 - eye) < 0.0  # any point of a face's plane
-    shown = {}
-    for k in np.nonzero(facing)[0]:
-        name = table.names[k]
-        if only is not None and name not in only:
-            continue
-        normal = normals[k]
-        shown[name] = normal
-        base = colours.get(name, colours.get("*"))
-        if base is None:
-            continue
-        sel = table.lists[k]
-        if front[sel].all():
-            poly = pix[sel]
-        else:
-            pts = verts[sel]
-            poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
-            if poly is None:
+    out, base_index = [], 0
+    for verts, faces, colours in solids:
+        table = _table(faces)
+        p0 = verts[table.first[:, 0]]
+        a = verts[table.first[:, 1]] - p0
+        b = verts[table.first[:, 2]] - p0
+        n = np.empty_like(a)
+        n[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+        n[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+        n[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        n /= np.maximum(np.sqrt((n * n).sum(axis=1)), 1e-9)[:, None]
+        facing = ((p0 - eye) * n).sum(axis=1) < 0.0  # any point of a face's plane will do
+        shown: dict[str, np.ndarray] = {}
+        for k in np.nonzero(facing)[0]:
+            name = table.names[k]
+            shown[name] = n[k]
+            colour = colours.get(name, colours.get("*"))
+            if colour is None:
                 continue
-        colour = lit(base, face_level(normal, light) * shade, light, haze)
-        cv2.fillConvexPoly(img, poly, colour, cv2.LINE_AA, PinholeCamera.SHIFT)
-    return shown
+            sel = table.lists[k]
+            idx = [base_index + i for i in sel]
+            if front[idx].all():
+                poly = pix[idx]
+            else:
+                pts = verts[sel]
+                poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
+                if poly is None:
+                    continue
+            fill = lit(colour, face_level(n[k], light) * shade, light, haze)
+            cv2.fillConvexPoly(img, poly, fill, cv2.LINE_AA, PinholeCamera.SHIFT)
+        out.append(shown)
+        base_index += len(verts)
+    return out

@@ -17,7 +17,7 @@ import numpy as np
 from .lighting import Light, lit
 from .project import CameraPose, PinholeCamera
 from .props import Drawable
-from .solid import BOX_FACES, box_vertices, draw_solid, local_to_world
+from .solid import BOX_FACES, box_vertices, draw_solids, local_to_world
 from .traffic import CarView
 
 __all__ = ["VehiclePainter", "Glow"]
@@ -55,14 +55,20 @@ class VehiclePainter:
                 lights_on: float, shade: float):
         haze = 1.0 - math.exp(-max(z, 0.0) / haze_m)
         hl, hw, height = car.length / 2, car.width / 2, car.height
-        solids = self._solids(car, hl, hw, height)
+        # level of detail: beyond 70 m (a car is then < 25 px wide at 640x480) one box will do
+        solids = self._solids(car, hl, hw, height) if z < 70.0 else self._far_solid(car, hl, hw)
 
         def draw(img: np.ndarray) -> None:
-            for verts, colours in solids:
-                draw_solid(img, self.cam, pose, verts, BOX_FACES, colours, light, haze,
-                           shade=shade)
+            draw_solids(img, self.cam, pose, [(v, BOX_FACES, c) for v, c in solids], light,
+                        haze, shade)
             self._lamps(img, pose, car, hl, hw, light, haze, lights_on, z)
         return draw
+
+    @staticmethod
+    def _far_solid(car: CarView, hl: float, hw: float):
+        box = box_vertices(car.x, car.y, car.heading, -hl, hl, hw, 0.15, car.height * 0.85,
+                           (0.4, 0.6, 0.1))
+        return [(box, {"*": car.colour})]
 
     def _solids(self, car: CarView, hl: float, hw: float, height: float):
         body = car.colour
@@ -88,37 +94,48 @@ class VehiclePainter:
 
     def _lamps(self, img, pose, car: CarView, hl: float, hw: float, light: Light, haze: float,
                lights_on: float, z: float) -> None:
-        """Tail/brake lights and plate on the rear, headlights on the front (if facing us)."""
+        """Tail/brake lights and plate on the rear, headlights on the front (if facing us);
+        the three quads are projected together."""
         cam = self.cam
-        eye_dx, eye_dy = pose.x - car.x, pose.y - car.y
-        facing = eye_dx * math.cos(car.heading) + eye_dy * math.sin(car.heading)
+        facing = (pose.x - car.x) * math.cos(car.heading) + (pose.y - car.y) * math.sin(
+            car.heading)
         end = hl + 0.01 if facing > 0 else -hl - 0.01
-        lamp_z = (0.75, 0.92) if car.kind != "truck" else (0.7, 0.95)
+        z0, z1 = (0.75, 0.92) if car.kind != "truck" else (0.7, 0.95)
+        lat = np.array([[hw - 0.35, hw - 0.05, hw - 0.05, hw - 0.35],
+                        [0.35 - hw, 0.05 - hw, 0.05 - hw, 0.35 - hw],
+                        [-0.26, 0.26, 0.26, -0.26]])
+        wz = np.array([[z0, z0, z1, z1], [z0, z0, z1, z1], [0.45, 0.45, 0.58, 0.58]])
+        wx, wy = local_to_world(car.x, car.y, car.heading, np.full((3, 4), end), lat)
+        polys = [cam.polygon(pose, wx[k], wy[k], wz[k]) for k in range(3)] if z < 4.0 else \
+            _project_rows(cam, pose, wx, wy, wz)
         if facing > 0:
             lamp = (215, 235, 240)
         else:
             lamp = (40, 40, 235) if car.braking else (30, 30, 160)
         bright = light.ambient + light.sun * 0.5
-        for side in (-1.0, 1.0):
-            lat = np.array([hw - 0.35, hw - 0.05, hw - 0.05, hw - 0.35]) * side
-            fwd = np.full(4, end)
-            wx, wy = local_to_world(car.x, car.y, car.heading, fwd, lat)
-            wz = np.array([lamp_z[0], lamp_z[0], lamp_z[1], lamp_z[1]])
-            poly = cam.polygon(pose, wx, wy, wz)
+        on = lights_on > 0.3 or (car.braking and facing < 0)
+        colour = lit(lamp, max(bright, 1.6 if on else 0.0), light, haze * 0.5)
+        for poly in polys[:2]:
             if poly is None:
                 continue
-            on = lights_on > 0.3 or (car.braking and facing < 0)
-            level = max(bright, 1.6 if on else 0.0)
-            cv2.fillConvexPoly(img, poly, lit(lamp, level, light, haze * 0.5), cv2.LINE_AA, _S)
+            cv2.fillConvexPoly(img, poly, colour, cv2.LINE_AA, _S)
             if on:
                 c = poly.mean(axis=0) / PinholeCamera.ONE
                 radius = max(2.0, 0.45 * cam.fx / max(z, 1.0)) * (2.2 if facing > 0 else 1.3)
                 self.glows.append((float(c[0]), float(c[1]), radius,
                                    (200.0, 230.0, 255.0) if facing > 0 else (40.0, 40.0, 255.0)))
-        if facing < 0:
-            lat = np.array([-0.26, 0.26, 0.26, -0.26])
-            wx, wy = local_to_world(car.x, car.y, car.heading, np.full(4, end), lat)
-            poly = cam.polygon(pose, wx, wy, np.array([0.45, 0.45, 0.58, 0.58]))
-            if poly is not None:
-                cv2.fillConvexPoly(img, poly, lit((215, 215, 215), bright, light, haze),
-                                   cv2.LINE_AA, _S)
+        if facing < 0 and polys[2] is not None:
+            cv2.fillConvexPoly(img, polys[2], lit((215, 215, 215), bright, light, haze),
+                               cv2.LINE_AA, _S)
+
+
+def _project_rows(cam: PinholeCamera, pose: CameraPose, wx, wy, wz) -> list:
+    """Rows of world quads wholly in front of the camera -> fixed-point polygons."""
+    xc, yc, zc = cam.to_camera(pose, wx, wy, wz)
+    if zc.min() < 0.5:
+        return [cam.polygon(pose, wx[k], wy[k], wz[k]) for k in range(len(wx))]
+    u, v = cam.to_pixels(xc, yc, zc)
+    pts = np.empty(u.shape + (2,), np.int32)
+    pts[..., 0] = np.rint(u * PinholeCamera.ONE)
+    pts[..., 1] = np.rint(v * PinholeCamera.ONE)
+    return list(pts)

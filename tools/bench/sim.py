@@ -1,8 +1,10 @@
 """Synthetic-world speed: rendered frames per second against real time (20 FPS), and the
 throughput of ``invehicle sim generate``.
 
-Pins itself to one core, simulates a drive (the human driving, traffic on), keeps every 20 FPS
-camera state, then times, per resolution:
+Pins itself to one core, simulates a drive (the human driving, traffic on) and keeps its
+20 FPS camera states in ``--chunks`` runs of consecutive frames spread over the drive (20 s
+apart, so forest, open fields, suburbs, tunnels and changing light are all in the sample),
+then times, per resolution:
 
 * render: :meth:`Renderer.render` of every state (the figure the 10x-real-time target is about);
 * JPEG: ``cv2.imencode`` at the calibrated quality of the same frames (reported separately);
@@ -61,15 +63,25 @@ def _machine() -> str:
             f"OpenCV {cv2.__version__}, {platform.system()} {platform.release()}")
 
 
-def _states(seed: int, frames: int):
-    """A human-driven drive's camera states at 20 FPS (``frames`` of them)."""
-    world = World(seed, frames / REALTIME_FPS + 5.0)
+GAP_S = 20.0  # drive between two chunks of kept frames
+
+
+def _states(seed: int, frames: int, chunks: int):
+    """``frames`` camera states at 20 FPS of a human-driven drive, in ``chunks`` runs of
+    consecutive frames (caches such as the sky panorama then behave as in a drive)."""
+    chunks = max(1, min(chunks, frames))
+    per = [frames // chunks + (i < frames % chunks) for i in range(chunks)]
+    world = World(seed, sum(per) / REALTIME_FPS + chunks * GAP_S + 5.0)
     every = int(round(1.0 / REALTIME_FPS / SIM_DT))
-    out = []
-    for k in range(frames * every):
-        world.step()
-        if k % every == 0:
-            out.append(world.frame_state(len(out)))
+    out, index = [], 0
+    for n in per:
+        for _ in range(int(GAP_S / SIM_DT)):
+            world.step()
+        for k in range(n * every):
+            world.step()
+            if k % every == 0:
+                out.append(world.frame_state(index))
+                index += 1
     return world, out
 
 
@@ -85,10 +97,10 @@ def _time(fn, items, repeats: int) -> tuple[float, float]:
     return statistics.median(cpu), statistics.median(wall)
 
 
-def measure(seed: int, frames: int, repeats: int, generate_s: float) -> dict:
+def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int) -> dict:
     pinned = _pin_one_core()
     cv2.setNumThreads(1)
-    world, states = _states(seed, frames)
+    world, states = _states(seed, frames, chunks)
     base = load_camera_calib()
     rows = {}
     for w, h in SIZES:
@@ -110,7 +122,8 @@ def measure(seed: int, frames: int, repeats: int, generate_s: float) -> dict:
     gen = _generate(seed, generate_s, base)
     return {
         "machine": _machine(), "cpu": pinned, "date": datetime.date.today().isoformat(),
-        "seed": seed, "frames": frames, "repeats": repeats, "baseline_fps": REALTIME_FPS,
+        "seed": seed, "frames": frames, "chunks": chunks, "repeats": repeats,
+        "baseline_fps": REALTIME_FPS,
         "rows": rows, "generate": gen,
         "realtime_ratio_640x480": rows["640x480"]["realtime_ratio"],
         "realtime_ratio_320x240": rows["320x240"]["realtime_ratio"],
@@ -131,8 +144,9 @@ def _generate(seed: int, seconds: float, calib) -> dict:
 
 
 def table(r: dict) -> str:
-    lines = [f"synthetic world, seed {r['seed']}, {r['frames']} frames x {r['repeats']}, "
-             f"{r['cpu']}; baseline = real time, {r['baseline_fps']:.0f} FPS",
+    lines = [f"synthetic world, seed {r['seed']}, {r['frames']} frames in {r['chunks']} runs "
+             f"over the drive, x {r['repeats']} repeats, {r['cpu']}; baseline = real time, "
+             f"{r['baseline_fps']:.0f} FPS",
              f"machine: {r['machine']}; {r['date']}",
              f"{'size':<9} {'render ms':>10} {'render fps':>11} {'x real time':>12} "
              f"{'jpeg ms':>8} {'x incl jpeg':>12} {'(wall fps)':>11}", "-" * 79]
@@ -154,15 +168,17 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=400, help="camera frames per size")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--chunks", type=int, default=8,
+                        help="runs of consecutive frames, 20 s of drive apart")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--generate-s", type=float, default=30.0,
                         help="seconds of drive for the generate figure")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     parser.add_argument("--out", type=Path, help="also write the JSON result here")
     args = parser.parse_args(argv)
-    if args.frames < 1 or args.repeats < 1 or args.generate_s <= 0:
-        parser.error("--frames, --repeats and --generate-s must be positive")
-    result = measure(args.seed, args.frames, args.repeats, args.generate_s)
+    if args.frames < 1 or args.repeats < 1 or args.chunks < 1 or args.generate_s <= 0:
+        parser.error("--frames, --chunks, --repeats and --generate-s must be positive")
+    result = measure(args.seed, args.frames, args.repeats, args.generate_s, args.chunks)
     print(table(result))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2) + "\n")
