@@ -41,6 +41,7 @@ from ..control.commander import Commander, SentCommand
 from ..control.inputs import InputBoard
 from ..control.safety import Safety, SafetyInputs, Transition
 from ..sync import AlignedFrame, FrameStateAligner
+from ..vehicle.fields import FieldUpdate
 from ..vehicle.live import VehicleReader
 from ..vehicle.profile import VehicleProfile
 from ..vehicle.state import StateEstimator
@@ -215,7 +216,7 @@ class Runtime:
         self._stop.set()
 
     # -- reader side (Notifier thread) -------------------------------------------------------
-    def _on_field(self, update) -> None:
+    def _on_field(self, update: FieldUpdate) -> None:
         self.estimator.update(update)
         self.board.note_field(update)
 
