@@ -246,6 +246,7 @@ def test_run_ends_cleanly_with_the_reasons_in_the_summary(faults):
     assert faults["runtime_rc"] == 0, faults["procs"].tail("runtime")
     assert s["final"] and s["engage_state"] == "disengaged"
     assert faults["transitions"][-1]["reason"] == "shutdown"
+    assert faults["bus"].cmd_enable[-1] == 0  # Ctrl-C: the last command on the bus is enable=0
     for checks in EXPECTED.values():
         assert set(s["faults"]) & checks, s["faults"]
     assert s["e2e_rejections"] >= 6 * 50  # both bursts, about a second each
