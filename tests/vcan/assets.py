@@ -27,7 +27,7 @@ from invehicle.paths import project_root, shared_data_dir
 __all__ = ["AssetUnavailable", "BUILDERS", "build", "load", "SLICE_S", "DRIVE_MINUTES",
            "FULLLOAD_RATE", "FULLLOAD_S", "FILLER_IDS", "ANGLE_OFFSET"]
 
-SLICE_S = 5.0  # seconds of the real log (both channels, ~11,300 frames) replayed onto vcan0
+SLICE_S = 2.5  # seconds of the real log (both channels, ~5,650 frames) replayed onto vcan0
 DRIVE_MINUTES = 0.25  # the generated drive: 15 s, 2,250 frames (SteerReport1 + VehicleVelocity)
 DRIVE_SEED = 11
 FULLLOAD_RATE = 7407  # frames/s: 100% of a 1 Mbit/s bus, 8-byte frames, worst-case stuffing

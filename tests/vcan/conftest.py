@@ -100,6 +100,7 @@ class VmGroup:
         self.build_s = 0.0
         self.rc: int | None = None
         self.launched = 0.0
+        self.timeline = ""
         self.failure = ""
         self.log = SESSION / "guest.log"
 
@@ -120,12 +121,16 @@ class VmGroup:
         self.build_s = time.monotonic() - start
         results = SESSION / "reports.jsonl"
         results.unlink(missing_ok=True)
-        env = {**os.environ, SESSION_ENV: str(SESSION), "VCANVM_RW": str(REPO),
+        # Only the session folder is mounted read-write: the rest of the repository (sources,
+        # the venv through the host root) comes through the runner's read-only share, which
+        # the guest kernel caches; the writable share is uncached (cache=mmap), and every
+        # import from it is a round trip to the host, ~10x slower at guest start-up.
+        env = {**os.environ, SESSION_ENV: str(SESSION), "VCANVM_RW": str(SESSION),
                "VCANVM_TIMEOUT": str(VM_TIMEOUT_S), "VCANVM_QUIET": "1",
                "PYTHONDONTWRITEBYTECODE": "1"}
         # plugins the group does not use cost seconds each at the guest's emulated speed
         cmd = [str(_runner()), sys.executable, "-m", "pytest", "-p", "no:cacheprovider",
-               "-p", "no:hypothesispytest", "-p", "no:cov", "-q", "-rN", f"--timeout={TEST_TIMEOUT_S}", f"--basetemp={SESSION / 'guest-tmp'}",
+               "-p", "no:hypothesispytest", "-p", "no:pytest_cov", "-q", "-rN", f"--timeout={TEST_TIMEOUT_S}", f"--basetemp={SESSION / 'guest-tmp'}",
                *self.nodeids]
         (SESSION / "timeline.jsonl").unlink(missing_ok=True)
         self.launched = time.time()
@@ -147,6 +152,7 @@ class VmGroup:
         self.seconds = time.monotonic() - start
         self.reports = _read_reports(self.config, results)
         self.failure = self._explain()
+        self.timeline = self._phases()
 
     def _build_assets(self) -> None:
         for name in self.assets:
@@ -167,7 +173,7 @@ class VmGroup:
         tail = self.log.read_text(errors="replace")[-3000:] if self.log.is_file() else ""
         return f"{why}\n--- last guest output ({self.log}) ---\n{tail}"
 
-    def phases(self) -> str:
+    def _phases(self) -> str:
         """Where the group's time went, from the guest's timeline (empty if it has none)."""
         path = SESSION / "timeline.jsonl"
         if not path.is_file():
@@ -184,7 +190,9 @@ class VmGroup:
                 break
             out.append(f"{label} {t - last:.0f} s")
             last = t
-        out.append(f"shutdown {self.launched + self.seconds - last:.0f} s")
+        rest = self.launched + self.seconds - last
+        out.append(f"shutdown {rest:.0f} s" if "finished" in marks else
+                   f"then {rest:.0f} s until the VM stopped")
         return ", ".join(out)
 
     @property
@@ -232,18 +240,27 @@ _GROUP: VmGroup | None = None
 _DIRECT = {"selected": 0, "failed": 0}  # direct mode (vcan0 on this host)
 
 
+@pytest.hookimpl(trylast=True)
 def pytest_collection_modifyitems(config, items):
+    """Skip or group the vcan tests; last, so -k/-m deselection has already happened."""
     global _GROUP
     mine = [i for i in items if i.get_closest_marker("vcan") and HERE in Path(i.path).parents]
     if not mine:
         return
     if MODE == "skip":
-        reason = (f"no {IFACE} here and no vcan VM runner (set INVEHICLE_VCAN_VM to "
-                  f"run-in-vcan-vm.sh, or create {IFACE}: see docs/vcan.md)")
+        why = ("INVEHICLE_VCAN_VM=off" if os.environ.get("INVEHICLE_VCAN_VM") == "off"
+               else "no vcan VM runner (set INVEHICLE_VCAN_VM to run-in-vcan-vm.sh)")
+        reason = f"no {IFACE} here and {why}; to create {IFACE} see docs/vcan.md"
         for item in mine:
             item.add_marker(pytest.mark.skip(reason=reason))
     elif MODE == "vm":
         _GROUP = VmGroup(config, mine)
+        if config.pluginmanager.hasplugin("timeout"):
+            # The whole group runs inside the first item's protocol: give it the group's
+            # bound (plus the backstop), not the per-test timeout of this host session.
+            limit = pytest.mark.timeout(VM_TIMEOUT_S + 120)
+            for item in mine:
+                item.add_marker(limit)
     elif not IN_GUEST:
         _DIRECT["selected"] = len(mine)
 
@@ -301,7 +318,7 @@ def pytest_terminal_summary(terminalreporter):
     lines = _measurements(terminalreporter)
     if _GROUP is not None and _GROUP.reports is not None:
         n = len(_GROUP.nodeids)
-        phases = _GROUP.phases() or "no timeline from the guest"
+        phases = _GROUP.timeline or "no timeline from the guest"
         terminalreporter.write_line(
             f"vcan: {n} test(s) ran inside one vcan VM in {_GROUP.seconds:.0f} s ({phases}); "
             f"inputs built on the host in {_GROUP.build_s:.0f} s before; real SocketCAN {IFACE}, "

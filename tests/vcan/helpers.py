@@ -15,6 +15,7 @@ import signal
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -72,9 +73,23 @@ class Proc:
             raise AssertionError(f"{self.name} did not finish within {timeout:.0f} s; "
                                  f"stderr: {self.err()[-2000:]}") from None
 
+    def feed(self, data: bytes) -> threading.Thread:
+        """Write ``data`` to the process's stdin pipe and close it, from a thread (a full pipe
+        must not block the test while the process is still starting)."""
+        assert self.popen.stdin is not None, f"{self.name} was not started with pipe=True"
+
+        def write() -> None:
+            with self.popen.stdin:
+                self.popen.stdin.write(data)
+        thread = threading.Thread(target=write, name=f"feed-{self.name}", daemon=True)
+        thread.start()
+        return thread
+
     def stop(self) -> None:
         """SIGTERM (candump and invehicle record then flush their files), SIGKILL if ignored."""
         if self.popen.poll() is None:
+            if self.popen.stdin is not None:
+                self.popen.stdin.close()
             os.kill(self.popen.pid, signal.SIGTERM)
             try:
                 self.popen.wait(timeout=20)
@@ -89,14 +104,20 @@ class Proc:
         return self.stderr.read_text(errors="replace")
 
 
-def spawn(name: str, cmd: list[str], folder: Path, stdin: Path | None = None) -> Proc:
+def spawn(name: str, cmd: list[str], folder: Path, stdin: Path | None = None,
+          pipe: bool = False) -> Proc:
     """Start ``cmd`` with its output in ``folder``: stdout in ``name`` if it has a suffix
-    (``candump.log``: readable as a log), else ``name.out``; stderr in ``<stem>.err``."""
+    (``candump.log``: readable as a log), else ``name.out``; stderr in ``<stem>.err``.
+
+    ``stdin``: a file to read; ``pipe``: a pipe instead, to feed later with :meth:`Proc.feed`
+    (so a slow-starting reader can start before its input exists).
+    """
     out = folder / (name if "." in name else f"{name}.out")
     err = folder / f"{out.stem}.err"
     with open(out, "w") as fo, open(err, "w") as fe, \
             (open(stdin) if stdin else open(os.devnull)) as fi:
-        popen = subprocess.Popen(cmd, stdout=fo, stderr=fe, stdin=fi)
+        popen = subprocess.Popen(cmd, stdout=fo, stderr=fe,
+                                 stdin=subprocess.PIPE if pipe else fi)
     return Proc(out.stem, popen, out, err, time.monotonic())
 
 
@@ -188,13 +209,16 @@ def first_mismatch(sent: Sequence[Frame], got: Sequence[Frame]) -> str:
 def timing(sent: Sequence[Frame], got: Sequence[Frame], speed: float = 1.0) -> dict[str, float]:
     """How the received timeline follows the logged one played at ``speed`` (seconds).
 
-    Each frame's offset is (receive time - first receive) - (log time - first log time) / speed:
-    ``span_error`` is the last frame's offset (drift over the whole run), ``p50``/``p99``/
-    ``max`` describe |offset|.
+    A frame's offset is its receive time minus its log time / speed, less the median offset:
+    the constant latency (start-up, the first frame's own delay) is taken out, what remains is
+    how early (negative) or late each frame was against the typical one. ``span_error`` is the
+    last frame's (drift over the whole run), ``p50``/``p99``/``max`` describe |offset|.
     """
     assert len(sent) == len(got) and sent
     t0, r0 = sent[0].t, got[0].t
-    offsets = [(g.t - r0) - (s.t - t0) / speed for s, g in zip(sent, got, strict=True)]
+    raw = [(g.t - r0) - (s.t - t0) / speed for s, g in zip(sent, got, strict=True)]
+    typical = statistics.median(raw)
+    offsets = [o - typical for o in raw]
     magnitude = sorted(abs(o) for o in offsets)
     return {"span_error": offsets[-1], "p50": statistics.median(magnitude),
             "p99": magnitude[int(0.99 * (len(magnitude) - 1))], "max": magnitude[-1],

@@ -77,37 +77,45 @@ def playback(vcan_iface, sim_drive, tmp_path_factory) -> Playback:
     # default ~200 KiB (about 1.5 s of this traffic) it would lose frames instead of catching up.
     # candump is given the same (-r).
     listen = f"{bus},rcvbuf={8 << 20}"
-    candump, dump, recorder = start_listening([
-        ("candump.log", ["candump", "-L", "-n", n, "-r", str(8 << 20), vcan_iface]),
-        ("dump", invehicle("dump", "--bus", listen, "--vehicle", "dbw", "--count", n,
-                           "--duration", str(LISTEN_S))),
-        ("record", invehicle("record", "--bus", listen, "-o", str(record), "--count", n,
-                             "--duration", str(LISTEN_S))),
-    ], vcan_iface, folder)
-    start = time.monotonic()
-    run(["canplayer", "-I", str(log), f"{vcan_iface}=can0"], timeout=300)
-    canplayer_s = time.monotonic() - start
-    for proc in (candump, dump, recorder):
-        assert proc.wait(timeout=300) == 0, f"{proc.name}: {proc.err()[-2000:]}"
-    behind = time.monotonic() - start - canplayer_s  # how long the readers took to catch up
-    # file readers, started together so their start-ups overlap; the tests wait on them.
     # cantools' CLI imports matplotlib.pyplot for its plot command at start-up (20-40 s in the
     # emulated guest) and runs without it (plot is then unavailable): blocked for this run
-    # only, the decode is `python -m cantools decode` exactly as runpy runs it for -m.
+    # only, the decode is `python -m cantools decode` exactly as runpy runs it for -m. It
+    # starts now, so its start-up overlaps the playback, and reads the recording from a pipe.
     no_plot = ("import runpy, sys; sys.modules['matplotlib'] = None; "
                "runpy.run_module('cantools', run_name='__main__', alter_sys=True)")
-    readers = {
-        "cantools": spawn("cantools", [sys.executable, "-c", no_plot, "decode", "--single-line",
-                                       "--no-decode-choices", str(dbc_dir() / "dbw.dbc")],
-                          folder, stdin=record),
-        "decode": spawn("decode", invehicle("decode", str(candump.stdout), "--vehicle", "dbw",
-                                            "--channel", vcan_iface, "-o",
-                                            str(folder / "decode.jsonl"), "--stats",
-                                            str(folder / "decode.stats.json")), folder),
-    }
-    yield Playback(folder, log, sent, candump, dump, record, canplayer_s, behind, readers)
-    for proc in readers.values():
-        proc.stop()
+    started: list[Proc] = []
+    try:
+        cantools = spawn("cantools", [sys.executable, "-c", no_plot, "decode", "--single-line",
+                                      "--no-decode-choices", str(dbc_dir() / "dbw.dbc")],
+                         folder, pipe=True)
+        started.append(cantools)
+        candump, dump, recorder = start_listening([
+            ("candump.log", ["candump", "-L", "-n", n, "-r", str(8 << 20), vcan_iface]),
+            ("dump", invehicle("dump", "--bus", listen, "--vehicle", "dbw", "--count", n,
+                               "--duration", str(LISTEN_S))),
+            ("record", invehicle("record", "--bus", listen, "-o", str(record), "--count", n,
+                                 "--duration", str(LISTEN_S))),
+        ], vcan_iface, folder)
+        started += [candump, dump, recorder]
+        start = time.monotonic()
+        run(["canplayer", "-I", str(log), f"{vcan_iface}=can0"], timeout=300)
+        canplayer_s = time.monotonic() - start
+        for proc in (candump, dump, recorder):
+            assert proc.wait(timeout=300) == 0, f"{proc.name}: {proc.err()[-2000:]}"
+        behind = time.monotonic() - start - canplayer_s  # how long the readers took to catch up
+        cantools.feed(record.read_bytes())  # invehicle's recording -> cantools
+        readers = {
+            "cantools": cantools,
+            "decode": spawn("decode", invehicle("decode", str(candump.stdout), "--vehicle", "dbw",
+                                                "--channel", vcan_iface, "-o",
+                                                str(folder / "decode.jsonl"), "--stats",
+                                                str(folder / "decode.stats.json")), folder),
+        }
+        started.append(readers["decode"])
+        yield Playback(folder, log, sent, candump, dump, record, canplayer_s, behind, readers)
+    finally:  # also when the playback failed: nothing may outlive the module
+        for proc in started:
+            proc.stop()
 
 
 def test_canplayer_plays_the_generated_drive_and_candump_captures_it_exactly(

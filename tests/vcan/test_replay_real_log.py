@@ -1,16 +1,17 @@
 """``invehicle replay`` of the real Toyota log onto vcan0, recorded by can-utils' candump.
 
-The slice (the first 5 s of both channels of the comma2k19 RAV4 log, about 11,300 frames,
+The slice (the first 2.5 s of both channels of the comma2k19 RAV4 log, about 5,650 frames,
 2,260 frames/s with bursts of up to 73 frames in 10 ms) is played with both logged channels
 mapped onto vcan0, while ``candump -L`` records the interface. candump's file, read back by
 the project's LogReader, must hold every frame in order with the same IDs, DLCs and payloads,
 on a timeline that follows the log's (kernel receive times against log times / speed).
 
-Speed 0.2, because the player is Python in an emulated CPU: flat out, ``invehicle replay``
-sent 1,216 frames/s in the guest with the host at load 6 (2026-12-12), so speed 1 (2,260
-frames/s) would only measure the emulation; at 0.25 (565 frames/s) it ended 0.27-1.0 s late in
-runs under that load. At 0.2 (452 frames/s, 25 s) it has room; on real hardware the same test
-passes at any speed (``INVEHICLE_VCAN_REPLAY_SPEED``).
+Speed 0.1, because the player is Python in an emulated CPU whose speed swings threefold with
+the host's load: flat out, ``invehicle replay`` sent 1,216 frames/s in the guest at host load
+6, and only ~335 frames/s in a run at a heavier moment (2026-12-12), so speed 1 (2,260
+frames/s) would only measure the emulation; at 0.25 and 0.2 it ended 0.3-8.5 s late. At 0.1
+(226 frames/s, 25 s) it keeps time even then; on real hardware the same test passes at any
+speed (``INVEHICLE_VCAN_REPLAY_SPEED``).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from .helpers import (
 
 pytestmark = pytest.mark.vcan
 
-SPEED = float(os.environ.get("INVEHICLE_VCAN_REPLAY_SPEED", "0.2"))
+SPEED = float(os.environ.get("INVEHICLE_VCAN_REPLAY_SPEED", "0.1"))
 
 
 def test_replay_of_the_real_log_is_captured_by_candump_frame_for_frame(
@@ -47,12 +48,15 @@ def test_replay_of_the_real_log_is_captured_by_candump_frame_for_frame(
     [candump] = start_listening(
         [("candump.log", ["candump", "-L", "-n", str(len(sent)), "-r", str(8 << 20), vcan_iface])],
         vcan_iface, tmp_path)
-    start = time.monotonic()
-    replay = run(invehicle("replay", str(log), "--bus", f"socketcan:{vcan_iface}",
-                           "--map", f"{vcan_iface}=can0", "--map", f"{vcan_iface}=can1", "--speed", str(SPEED), "-q"),
-                 timeout=300)
-    wall = time.monotonic() - start
-    candump.wait(timeout=60)
+    try:
+        start = time.monotonic()
+        replay = run(invehicle("replay", str(log), "--bus", f"socketcan:{vcan_iface}",
+                               "--map", f"{vcan_iface}=can0", "--map", f"{vcan_iface}=can1",
+                               "--speed", str(SPEED), "-q"), timeout=300)
+        wall = time.monotonic() - start
+        candump.wait(timeout=60)
+    finally:
+        candump.stop()
     got = read_frames(candump.stdout)
     assert not (problem := first_mismatch(sent, got)), problem
     assert {f.channel for f in got} == {vcan_iface}
