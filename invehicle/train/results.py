@@ -73,14 +73,15 @@ class Entry:
 
 HMB3_NOTES = [
     "Validation part = the last 45% of the shared frames (1,769 frames, 88 s), never trained "
-    "on; the best epoch of each model was chosen on it (the paper's recipe), the last-epoch "
-    "column shows the same model without that choice. Deep Steering runs autoregressively: it "
+    "on; the best epoch of each model was chosen on it (the paper's recipe); the 'val RMSE' "
+    "column gives the best and the last epoch's, so the effect of that choice is visible. Deep Steering runs autoregressively: it "
     "never sees a true angle. Hold uses the previous TRUE angle, an oracle no camera-only "
     "model has.",
 ]
 SIM_NOTES = [
-    "Training: four generated drives of 3 minutes (seeds 101-104, 320x240), validation on "
-    "held-out contiguous chunks of them (the last 10% of each quarter); test: a drive with "
+    "Training: four generated drives of 3 minutes (seeds 101-104, 320x240), validation (the "
+    "'val RMSE' column, which chose the best epoch) on held-out contiguous chunks of them (the "
+    "last 10% of each quarter); the table's test: a drive with "
     "another seed (201), never seen. Models get the previous measured (speed, torque, angle) "
     "from the drive's can.log, as in the car (Hold is the previous measured angle, the same "
     "information, so it is a fair baseline here). Deep Steering variants use delta_output "
@@ -190,7 +191,7 @@ def _section(title: str, rows: list[EvalRow], trained: list[Trained], command: s
              notes: list[str], figure: str) -> str:
     extra = {t.entry.name: {
         "params": f"{t.params / 1e6:.2f}M",
-        "last-epoch RMSE": _last_rmse(t),
+        "val RMSE best / last epoch": f"{t.summary['best_val_rmse']:.4f} / {_last_rmse(t)}",
         "best epoch": f"{t.summary['best_epoch']}/{t.summary['epochs']}",
         "train time": f"{t.seconds / 60:.1f} min"} for t in trained}
     lines = [f"## {title}", "",
