@@ -30,6 +30,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,8 +38,10 @@ import pytest
 from _pytest.reports import TestReport
 
 from .assets import BUILDERS, AssetUnavailable, build
+from .loop import ClosedLoop, checkpoint
 
 IFACE = os.environ.get("INVEHICLE_VCAN_IFACE", "vcan0")
+LOOP_IFACE = os.environ.get("INVEHICLE_VCAN_LOOP_IFACE", "vcan1")  # the closed loop's own bus
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 WORK = REPO / ".pytest_vcan"
@@ -126,6 +129,7 @@ class VmGroup:
         # the guest kernel caches; the writable share is uncached (cache=mmap), and every
         # import from it is a round trip to the host, ~10x slower at guest start-up.
         env = {**os.environ, SESSION_ENV: str(SESSION), "VCANVM_RW": str(SESSION),
+               "VCANVM_IFACES": f"{IFACE} {LOOP_IFACE}",
                "VCANVM_TIMEOUT": str(VM_TIMEOUT_S), "VCANVM_QUIET": "1",
                "PYTHONDONTWRITEBYTECODE": "1"}
         # plugins the group does not use cost seconds each at the guest's emulated speed
@@ -261,8 +265,11 @@ def pytest_collection_modifyitems(config, items):
             limit = pytest.mark.timeout(VM_TIMEOUT_S + 120)
             for item in mine:
                 item.add_marker(limit)
-    elif not IN_GUEST:
-        _DIRECT["selected"] = len(mine)
+    else:  # the tests run in this process (the guest, or a host with vcan0)
+        if not IN_GUEST:
+            _DIRECT["selected"] = len(mine)
+        # the closed loop starts first (fixture below) and is judged last: it runs meanwhile
+        items.sort(key=lambda i: "closed_loop" in getattr(i, "fixturenames", ()))
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -398,3 +405,33 @@ def sim_drive() -> dict:
 def fullload_log() -> dict:
     """30 s of 7,407 frames/s: the dbw vehicle-state messages at their rates plus filler."""
     return _asset("fullload_log")
+
+
+@pytest.fixture(scope="session")
+def closed_loop(tmp_path_factory):
+    """The runtime and the plant on their own vcan interface, running in the background."""
+    if not Path(f"/sys/class/net/{LOOP_IFACE}").exists():
+        pytest.skip(f"the closed loop runs on a second interface, {LOOP_IFACE}, absent here "
+                    f"(create it like vcan0, or set INVEHICLE_VCAN_LOOP_IFACE)")
+    model = checkpoint()
+    if model is None:
+        pytest.skip("no model checkpoint in models/ for invehicle run to load")
+    socks = Path(tempfile.mkdtemp(prefix="vcanloop-"))  # a local filesystem: 9p has no sockets
+    loop = ClosedLoop(LOOP_IFACE, tmp_path_factory.mktemp("closed_loop"), model, socks)
+    try:
+        loop.start()
+        yield loop
+    finally:
+        loop.close()
+        shutil.rmtree(socks, ignore_errors=True)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _closed_loop_starts_first(request):
+    """Start the closed loop with the first test when it is selected (its start-up takes
+    minutes in the emulated guest; the other tests run meanwhile on vcan0)."""
+    if any("closed_loop" in getattr(i, "fixturenames", ()) for i in request.session.items):
+        try:
+            request.getfixturevalue("closed_loop")
+        except (Exception, pytest.skip.Exception):
+            pass  # pytest keeps the outcome; the closed-loop test reports it itself

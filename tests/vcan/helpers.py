@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 import signal
 import statistics
 import subprocess
@@ -25,7 +26,7 @@ from invehicle.bus.logio import LogReader
 
 __all__ = ["raw_sockets", "Proc", "spawn", "start_listening", "invehicle", "run", "Frame", "read_frames",
            "frame_keys", "first_mismatch", "timing", "timing_text", "SOCKET_WAIT_S",
-           "TOLERANCE", "check_timing"]
+           "TOLERANCE", "check_timing", "cantools_line", "cantools_signals"]
 
 SOCKET_WAIT_S = 180.0  # a Python CLI starts in 5-30 s in the emulated guest, depending on load
 _RCVLISTS = Path("/proc/net/can")
@@ -237,3 +238,21 @@ def check_timing(player: str, t: dict[str, float]) -> None:
     assert abs(t["span_error"]) <= span, f"{player}: span error beyond {span} s: {t}"
     assert t["p50"] <= p50, f"{player}: median offset beyond {p50} s: {t}"
     assert t["p99"] <= p99, f"{player}: 99th-percentile offset beyond {p99} s: {t}"
+
+
+_CANTOOLS = re.compile(r"^\((?P<t>[\d.]+)\)\s+\S+\s+(?P<wire>\S+)(?:\s+[RT])?\s+::\s+"
+                       r"(?P<name>\w+)\((?P<sigs>.*)\)$")
+
+
+def cantools_line(line: str) -> re.Match | None:
+    """One line of ``cantools decode --single-line``: t, wire (ID#DATA), name and sigs."""
+    return _CANTOOLS.match(line)
+
+
+def cantools_signals(text: str) -> dict[str, float]:
+    """``ANGLE: 1.5 deg, RC: 2`` (``--no-decode-choices``) -> {"ANGLE": 1.5, "RC": 2.0}."""
+    out = {}
+    for item in text.split(", "):
+        name, _, value = item.partition(": ")
+        out[name] = float(value.split()[0])
+    return out

@@ -16,7 +16,6 @@ invehicle (candump's capture and asc2log/log2asc output through LogReader and
 from __future__ import annotations
 
 import json
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -32,6 +31,8 @@ from invehicle.vehicle.stream import StateStream, decode_log
 from .helpers import (
     Frame,
     Proc,
+    cantools_line,
+    cantools_signals,
     check_timing,
     first_mismatch,
     invehicle,
@@ -174,18 +175,6 @@ def test_log2asc_and_asc2log_read_invehicle_files_and_invehicle_reads_theirs(pla
     assert drift <= 2e-6
 
 
-_CANTOOLS = re.compile(r"^\((?P<t>[\d.]+)\)\s+\S+\s+(?P<wire>\S+)(?:\s+[RT])?\s+::\s+"
-                       r"(?P<name>\w+)\((?P<sigs>.*)\)$")
-
-
-def _cantools_signals(text: str) -> dict[str, float]:
-    out = {}
-    for item in text.split(", "):
-        name, _, value = item.partition(": ")
-        out[name] = float(value.split()[0])
-    return out
-
-
 def _dump_signals(line: str) -> tuple[str, dict[str, float]]:
     cols = line.split("  ")  # candump text, message + signals, verdict
     name, *pairs = cols[1].split(" ")
@@ -201,11 +190,11 @@ def test_cantools_decodes_the_invehicle_recording_like_invehicle_dump(playback):
     """invehicle -> cantools: ``python -m cantools decode dbc/dbw.dbc`` on our .log file."""
     proc = playback.file_readers["cantools"]
     assert proc.wait(timeout=300) == 0, proc.err()
-    decoded = [_CANTOOLS.match(line) for line in proc.out().splitlines()]
+    decoded = [cantools_line(line) for line in proc.out().splitlines()]
     assert len(decoded) == len(playback.sent) and all(decoded), proc.out()[:500]
     live = [_dump_signals(line) for line in playback.dump.out().splitlines()]
     for i, (match, (name, sigs)) in enumerate(zip(decoded, live, strict=True)):
-        theirs = _cantools_signals(match["sigs"])
+        theirs = cantools_signals(match["sigs"])
         assert match["name"] == name and theirs.keys() == sigs.keys(), (i, match[0])
         for key, value in sigs.items():  # dump prints %g: six significant digits
             assert theirs[key] == pytest.approx(value, rel=1e-5, abs=1e-9), (i, key)

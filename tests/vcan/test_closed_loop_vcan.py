@@ -1,0 +1,83 @@
+"""The runtime and the simulated plant as separate processes on a real vcan bus.
+
+See :mod:`.loop` for what runs (``invehicle run`` and ``invehicle sim run``, started with the
+session because the runtime's start-up takes minutes in the emulated guest). Judged here:
+candump, the independent witness, captured the runtime's SteerCmd stream; ``python -m
+cantools decode dbc/dbw.dbc`` decodes every captured command; each passes invehicle's own E2E
+checks; the commands the runtime logged as sent are exactly the frames the kernel carried; the
+plant's kit received every one and accepted them all (no bad CRC, no bad counter); the runtime
+read the plant's state through its kernel filters (nothing else reached it) without a
+rejection, and, never engaged (no camera stream in the VM), commanded ENABLE=0 throughout,
+the last frame included.
+
+Not judged: the 50 Hz. Beside the other tests the emulated guest starves both processes (the
+plant reported 30+ s of stalls, the runtime a command jitter p99 near 300 ms, 14 commands/s in
+a run at low host load), so the rate is reported and only required to show a live commander;
+the runtime's timing is measured where it means something, by tests/hil on the host.
+"""
+
+from __future__ import annotations
+
+import json
+
+import can
+import pytest
+
+from invehicle.bus.validate import DecodedFrame, FrameValidator
+from invehicle.vehicle.profile import load_profile
+
+from .helpers import cantools_line, cantools_signals, first_mismatch, read_frames
+from .loop import CMD_ID, RUN_S, ClosedLoop
+
+pytestmark = pytest.mark.vcan
+
+
+def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant(
+        closed_loop: ClosedLoop, record_property):
+    loop = closed_loop
+    loop.wait(timeout=900)
+    tails = "\n".join(f"--- {n} ---\n{p.err()[-1500:]}" for n, p in loop.procs.items())
+    assert loop.error is None, f"{loop.error}\n{tails}"
+    assert loop.rc == {"runtime": 0, "plant": 0}, tails
+    summary = json.loads((loop.run_dir / "summary.json").read_text())
+    plant = json.loads((loop.folder / "plant.json").read_text())
+
+    captured = read_frames(loop.capture)  # candump's kernel filter: SteerCmd only
+    assert len(captured) >= 2 * RUN_S and {f.can_id for f in captured} == {CMD_ID}
+    rate = (len(captured) - 1) / (captured[-1].t - captured[0].t)
+    gap = max(b.t - a.t for a, b in zip(captured, captured[1:], strict=False))
+    validator = FrameValidator(load_profile("dbw").codec(), channels=None)
+    verdicts = [validator.check(can.Message(timestamp=f.t, arbitration_id=f.can_id,
+                                            is_extended_id=f.extended, data=f.data))
+                for f in captured]
+    assert all(isinstance(v, DecodedFrame) for v in verdicts), validator.health.as_dict()
+
+    cantools = loop.procs["cantools"]
+    assert cantools.wait(timeout=300) == 0, cantools.err()
+    decoded = [cantools_line(line) for line in cantools.out().splitlines()]
+    assert len(decoded) == len(captured) and all(m and m["name"] == "SteerCmd" for m in decoded)
+    signals = [cantools_signals(m["sigs"]) for m in decoded]
+    assert [m["wire"] for m in decoded] == [f"{f.can_id:03X}#{f.data.hex().upper()}"
+                                             for f in captured]
+    assert all(s["CMD_TYPE"] == 2 for s in signals)  # angle commands, as the profile says
+    if summary["engaged_s"] == 0:
+        assert all(s["ENABLE"] == 0 for s in signals)
+    assert signals[-1]["ENABLE"] == 0  # a clean stop ends disabled, engaged or not
+
+    logged = read_frames(loop.run_dir / "bus.log")
+    ours = [f for f in logged if f.can_id == CMD_ID]
+    assert not (problem := first_mismatch(ours, captured)), problem
+    assert {f.can_id for f in logged} == {CMD_ID, 0x100, 0x107}  # kernel filters: state only
+    assert summary["e2e_rejections"] == 0, summary
+    kit = plant["kit"]
+    assert plant["plant"]["rx_frames"] == len(captured) == kit["valid"], plant["plant"]
+    assert plant["bad_crc"] == 0 and plant["bad_rc"] == 0, kit
+    record_property("vcan", (
+        f"closed loop on {loop.iface}: the runtime was up {loop.ready_after:.0f} s after start "
+        f"(torch and the model in the emulated guest), then ran {RUN_S:g} s; candump captured "
+        f"{len(captured)} SteerCmd ({rate:.1f}/s, longest gap {gap:.2f} s: the guest starves "
+        f"the 50 Hz commander), all decoded by cantools, accepted by invehicle's checks and "
+        f"equal to the runtime's own bus.log; plant kit {kit}; runtime read "
+        f"{len(logged) - len(ours)} state frames, engaged {summary['engaged_s']} s, E2E "
+        f"rejections {summary['e2e_rejections']}"))
+    assert gap <= 5.0, f"the commander stalled for {gap:.1f} s"
