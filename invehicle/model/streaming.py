@@ -29,6 +29,7 @@ slice of every layer, and carries the ConvLSTM/LSTM state. This is an exact re-o
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +44,7 @@ from .pilotnet import PilotNet
 from .preprocess import Preprocess, to_tensor
 
 __all__ = ["Prediction", "StreamStep", "StreamingPredictor", "ClipRecomputePredictor",
-           "preprocess_of"]
+           "ConvRecomputePredictor", "preprocess_of"]
 
 
 @dataclass(frozen=True)
@@ -198,27 +199,64 @@ class StreamingPredictor(_Base):
         return self._prediction(y_si)
 
 
-class ClipRecomputePredictor(_Base):
-    """The naive alternative, for benchmarks and tests: re-run the ST-Conv stack over the last
+class ConvRecomputePredictor(_Base):
+    """Half-naive, for benchmarks and tests: re-run the ST-Conv stack over the last
     ``clip_frames`` frames at every frame, then step the recurrences once. Same outputs."""
 
     def reset(self) -> None:
         super().reset()
-        self._frames: list[Tensor] = []
+        self._frames: deque[Tensor] = deque(maxlen=self.model.config.clip_frames)
         self._step = StreamStep(self.model, self.norm).to(self.device, self.dtype).eval()
         self._state = self.model.initial_state(1, self._step.mean)
 
     @torch.inference_mode()
     def step(self, image_bgr: np.ndarray, prev_state: tuple[float, float, float] | None = None
              ) -> Prediction:
-        self._frames = (self._frames + [self._frame_tensor(image_bgr)])[
-            -self.model.config.clip_frames:]
+        self._frames.append(self._frame_tensor(image_bgr))
         self.frames_seen += 1
         if self.frames_seen < self.receptive_frames:
             self._remember(prev_state)
             return self._prediction(None)
-        clip = torch.stack(self._frames, dim=2)
+        clip = torch.stack(list(self._frames), dim=2)
         acts = [a[:, :, -1] for a in self.model.stconv_outputs(clip)]
         y, self._state = self._step.recurrent(acts, self._state, self._prev_si, self._prev_valid)
         self._remember(prev_state)
         return self._prediction(y * self._step.std + self._step.mean)
+
+
+class ClipRecomputePredictor(_Base):
+    """The naive runtime, for benchmarks and tests: at every frame run the whole network
+    (:meth:`DeepSteering.forward`) over the last ``clip_frames`` frames, i.e. ST-Conv stack,
+    aggregation FCs, ConvLSTM and LSTM over all ``P`` predicted slices of the clip, starting
+    from the recurrent state saved ``P`` frames earlier, and keep the last output. Same outputs
+    as streaming; about a whole clip of work per frame."""
+
+    def reset(self) -> None:
+        super().reset()
+        cfg = self.model.config
+        self._frames: deque[Tensor] = deque(maxlen=cfg.clip_frames)
+        self._states: deque[State] = deque(maxlen=cfg.predicted_per_clip)
+        self._feedback: deque[tuple[Tensor, Tensor]] = deque(maxlen=cfg.predicted_per_clip)
+        self._step = StreamStep(self.model, self.norm).to(self.device, self.dtype).eval()
+
+    @torch.inference_mode()
+    def step(self, image_bgr: np.ndarray, prev_state: tuple[float, float, float] | None = None
+             ) -> Prediction:
+        self._frames.append(self._frame_tensor(image_bgr))
+        self.frames_seen += 1
+        r = self.receptive_frames
+        if self.frames_seen == max(r - 1, 1):  # the state before the first predicted frame
+            self._states.append(self.model.initial_state(1, self._step.mean))
+        if self.frames_seen < r:
+            self._remember(prev_state)
+            return self._prediction(None)
+        prev = torch.nan_to_num((self._prev_si - self._step.mean) / self._step.std)
+        self._feedback.append((prev, self._prev_valid))
+        p = len(self._frames) - r + 1
+        fb = list(self._feedback)[-p:]
+        out, state = self.model(torch.stack(list(self._frames), dim=2), self._states[-p],
+                                torch.stack([f[0][0] for f in fb])[None],
+                                torch.stack([f[1][0, 0] for f in fb])[None])
+        self._states.append(state)
+        self._remember(prev_state)
+        return self._prediction(out[:, -1] * self._step.std + self._step.mean)

@@ -20,7 +20,12 @@ from invehicle.model.deep_steering import DeepSteering
 from invehicle.model.norm import Normaliser
 from invehicle.model.pilotnet import PilotNet
 from invehicle.model.preprocess import to_tensor
-from invehicle.model.streaming import ClipRecomputePredictor, StreamingPredictor, preprocess_of
+from invehicle.model.streaming import (
+    ClipRecomputePredictor,
+    ConvRecomputePredictor,
+    StreamingPredictor,
+    preprocess_of,
+)
 
 from .helpers import tiny_config
 
@@ -71,11 +76,13 @@ def test_streaming_equals_full_clip(ablation: str | None, seed: int) -> None:
     full = _full_clip(model, images, states, given, torch.float32)
     streamed, ready = _stream(StreamingPredictor(model, NORM), images, states, given)
     recomputed, _ = _stream(ClipRecomputePredictor(model, NORM), images, states, given)
+    conv_only, _ = _stream(ConvRecomputePredictor(model, NORM), images, states, given)
     r = model.config.receptive_frames
     assert ready == [False] * (r - 1) + [True] * (40 - r + 1)
     assert streamed.shape == full.shape == (40 - r + 1, 3)
     np.testing.assert_allclose(streamed, full, atol=1e-5, rtol=0)
     np.testing.assert_allclose(recomputed, full, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(conv_only, full, atol=1e-5, rtol=0)
 
 
 def test_streaming_equals_full_clip_float64_cpu_preset() -> None:

@@ -4,8 +4,12 @@ For each preset, feeds the same random 640x480 BGR frames (the camera's native s
 crop/resize is included) one at a time to
 
 * ``StreamingPredictor``: the newest temporal slice of every ST-Conv layer, recurrences stepped;
-* ``ClipRecomputePredictor``: the ST-Conv stack re-run over the last 15-frame clip per frame
-  (what a runtime without the cache would do), recurrences stepped the same way;
+* ``ClipRecomputePredictor`` ("full_clip"): the whole network run over the last 15-frame clip
+  per frame (ST-Conv stack, aggregation FCs, ConvLSTM and LSTM over the clip's 10 predicted
+  slices from the state saved 10 frames earlier), the last output kept: what a runtime without
+  the cache does;
+* ``ConvRecomputePredictor`` ("conv_recompute"): only the ST-Conv stack re-run over the clip,
+  the recurrences stepped once (the cache's saving on the convolutions alone);
 
 after the warm-up frames, and reports per-frame latency (mean, p50, p99), frames/s and the
 ratio of the medians (the means are shown too; on a shared machine they carry other processes'
@@ -38,7 +42,11 @@ from invehicle.model.config import preset
 from invehicle.model.deep_steering import DeepSteering
 from invehicle.model.norm import Normaliser
 from invehicle.model.pilotnet import PilotNet
-from invehicle.model.streaming import ClipRecomputePredictor, StreamingPredictor
+from invehicle.model.streaming import (
+    ClipRecomputePredictor,
+    ConvRecomputePredictor,
+    StreamingPredictor,
+)
 
 NORM = Normaliser((10.0, 0.0, 0.0), (5.0, 1.0, 0.2), (True, True, True))
 
@@ -76,13 +84,16 @@ def bench_preset(name: str, n_frames: int, seed: int = 0) -> dict:
     result = {"preset": name, "params": sum(p.numel() for p in model.parameters()),
               "input": f"{model.config.width}x{model.config.height}",
               "receptive_frames": model.config.receptive_frames}
-    for label, cls in (("streaming", StreamingPredictor), ("full_clip", ClipRecomputePredictor)):
+    for label, cls in (("streaming", StreamingPredictor), ("conv_recompute", ConvRecomputePredictor),
+                       ("full_clip", ClipRecomputePredictor)):
         predictor = cls(model, NORM)
         result[label] = _stats(_latencies(predictor, frames, warm))
         result[label]["gflops_per_frame"] = _flops_per_frame(predictor, frames[0]) / 1e9
     # medians: on a shared 2-core machine the means carry other processes' bursts
     result["speedup"] = result["full_clip"]["p50_ms"] / result["streaming"]["p50_ms"]
     result["speedup_mean"] = result["full_clip"]["mean_ms"] / result["streaming"]["mean_ms"]
+    result["speedup_vs_conv_recompute"] = (result["conv_recompute"]["p50_ms"]
+                                           / result["streaming"]["p50_ms"])
     return result
 
 
@@ -101,7 +112,7 @@ def _table(results: list[dict]) -> str:
     lines = ["| model | input | params | mode | GFLOP/frame | mean ms | p50 ms | p99 ms | "
              "frames/s | speedup (p50) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        for mode in ("streaming", "full_clip"):
+        for mode in ("streaming", "conv_recompute", "full_clip"):
             if mode not in r:
                 continue
             s = r[mode]
@@ -116,7 +127,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=120, help="frames per run for the cpu preset "
                    "(the paper preset and PilotNet use fewer)")
-    p.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1, what the runtime uses: on a shared 2-core "
+                        "machine a second thread mostly waits)")
     p.add_argument("--presets", default="cpu,paper")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
