@@ -43,7 +43,7 @@ from ..paths import models_dir, project_root, shared_data_dir
 from .cards import write_card
 from .evaluate import EvalRow, ModelUnderTest, evaluate
 from .loop import TrainConfig
-from .report import plot_angle_curve, rows_to_markdown
+from .report import plot_angle_curve, plot_losses, rows_to_markdown
 from .session import TrainRequest, cached_data, load_split, train
 from .summary import machine
 
@@ -140,6 +140,7 @@ def _train_one(req: TrainRequest, threads: int, reuse: bool
     model, _ = load_model(summary["best"])
     params = sum(p.numel() for p in model.parameters())
     seconds = time.monotonic() - start
+    plot_losses(req.out / "log.csv", req.out / "loss.png")
     record.write_text(json.dumps({"summary": summary, "seconds": seconds, "params": params}))
     return summary, seconds, params
 
