@@ -188,8 +188,8 @@ def _pre(model):
     return preprocess_of(model)
 
 
-def _section(title: str, rows: list[EvalRow], trained: list[Trained], command: str,
-             notes: list[str], figure: str) -> str:
+def _section(key: str, title: str, rows: list[EvalRow], trained: list[Trained], command: str,
+             notes: list[str]) -> str:
     extra = {t.entry.name: {
         "params": f"{t.params / 1e6:.2f}M",
         "val RMSE best / last epoch": f"{t.summary['best_val_rmse']:.4f} / {_last_rmse(t)}",
@@ -201,7 +201,8 @@ def _section(title: str, rows: list[EvalRow], trained: list[Trained], command: s
              *_comparisons(rows, [t.entry.name for t in trained]), "",
              "Train times are wall-clock with two entries training in parallel (one torch "
              "thread each) on a 2-core machine shared with other jobs.", "",
-             f"![angle curve]({figure})", ""]
+             f"![angle curve](results_{key}.png)", "",
+             f"Training curve of deep_steering: ![loss](loss_{key}.png)", ""]
     return "\n".join(lines)
 
 
@@ -263,7 +264,10 @@ def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], te
     fig = doc.parent / f"results_{key}.png"
     shown = [t.entry.name for t in trained if t.entry.ablation is None]
     _figure(fig, preds, seqs, shown, f"{title}: held-out frames")
-    write_section(doc, key, _section(title, rows, trained, command, notes, fig.name))
+    write_section(doc, key, _section(key, title, rows, trained, command, notes))
+    for t in trained:
+        if t.entry.name == "deep_steering":
+            plot_losses(t.ckpt.parent / "log.csv", doc.parent / f"loss_{key}.png")
     if release:
         by_name = {r.name: r for r in rows}
         for t in trained:
