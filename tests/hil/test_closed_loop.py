@@ -90,7 +90,9 @@ def test_the_kit_followed_the_runtime_while_engaged(loop):
 def test_latency_rows_belong_to_the_first_command_carrying_the_prediction(loop):
     frames = read_table(loop["run"] / "frames.csv")
     cmds = read_table(loop["run"] / "commands.csv")
-    done = np.isfinite(frames["cmd_t"])
+    # the kill may fall between a frame row and its command's row: compare up to the last
+    # command on disk
+    done = np.isfinite(frames["cmd_t"]) & (frames["cmd_t"] <= np.nanmax(cmds["t_sent"]))
     assert done.sum() > 10 * DRIVE_S, frames.rows  # most of 20 FPS got a command
     by_prediction: dict[float, float] = {}
     for t_pred, t_sent in zip(cmds["prediction_t"], cmds["t_sent"], strict=True):
