@@ -35,9 +35,11 @@ def add_subparser(subparsers) -> None:
     add_vehicle_option(parser)
     parser.add_argument("--checkpoint", required=True, metavar="CKPT",
                         help="model checkpoint (e.g. models/deep_steering_sim.pt)")
-    parser.add_argument("--predictor", choices=("streaming", "recompute"), default="streaming",
-                        help="streaming (cached ST-Conv slices, default) or recompute "
-                             "(full 15-frame clip per frame: the benchmark's baseline)")
+    parser.add_argument("--predictor", choices=("streaming", "recompute", "conv-recompute"),
+                        default="streaming",
+                        help="streaming (cached ST-Conv slices, default), recompute (the whole "
+                             "network over the last 15-frame clip per frame: the benchmark's "
+                             "baseline) or conv-recompute (only the ST-Conv stack per frame)")
     parser.add_argument("--engage", choices=("manual", "auto", "off"), default="manual",
                         help=_ENGAGE_HELP)
     parser.add_argument("--out", metavar="DIR", help="run folder (default runs/<UTC>-<vehicle>)")

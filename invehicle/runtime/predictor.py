@@ -1,9 +1,10 @@
 """The model stage of the runtime, as a protocol: anything with ``reset`` and ``step``.
 
 The runtime never imports torch itself; :func:`load_predictor` does, when a checkpoint is
-opened. :class:`~invehicle.model.streaming.StreamingPredictor` (the default) and
-:class:`~invehicle.model.streaming.ClipRecomputePredictor` (full-clip recomputation, the
-bench's baseline) both satisfy :class:`Predictor`; so can a test's fault-injecting model.
+opened. :class:`~invehicle.model.streaming.StreamingPredictor` (the default),
+:class:`~invehicle.model.streaming.ClipRecomputePredictor` (the whole network over the last
+clip at every frame, the bench's baseline) and ``ConvRecomputePredictor`` satisfy
+:class:`Predictor`; so can a test's fault-injecting model.
 """
 
 from __future__ import annotations
@@ -18,7 +19,11 @@ from ..errors import ConfigError, ModelError
 
 __all__ = ["Predictor", "PREDICTORS", "load_predictor", "file_sha256"]
 
-PREDICTORS = {"streaming": "StreamingPredictor", "recompute": "ClipRecomputePredictor"}
+# streaming: cached ST-Conv slices (the runtime's); recompute: the whole network over the
+# last clip at every frame (the naive runtime, the bench's baseline); conv-recompute: only
+# the ST-Conv stack over the clip, the recurrences stepped once (in between)
+PREDICTORS = {"streaming": "StreamingPredictor", "recompute": "ClipRecomputePredictor",
+              "conv-recompute": "ConvRecomputePredictor"}
 
 
 @runtime_checkable
