@@ -268,8 +268,7 @@ def pytest_collection_modifyitems(config, items):
     else:  # the tests run in this process (the guest, or a host with vcan0)
         if not IN_GUEST:
             _DIRECT["selected"] = len(mine)
-        # the closed loop starts first (fixture below) and is judged last: it runs meanwhile
-        items.sort(key=lambda i: "closed_loop" in getattr(i, "fixturenames", ()))
+        _order(items, mine)
 
 
 @pytest.hookimpl(tryfirst=True)
@@ -426,11 +425,31 @@ def closed_loop(tmp_path_factory):
         shutil.rmtree(socks, ignore_errors=True)
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _closed_loop_starts_first(request):
-    """Start the closed loop with the first test when it is selected (its start-up takes
-    minutes in the emulated guest; the other tests run meanwhile on vcan0)."""
-    if any("closed_loop" in getattr(i, "fixturenames", ()) for i in request.session.items):
+# Tests that measure timing run first, on a guest with nothing else running; the closed loop
+# starts with the first test after them (its start-up takes minutes in the emulated guest and
+# loads a vCPU) and is judged last, so the tests in between run while it starts.
+_TIMING_FIRST = ("test_replay_real_log.py", "test_fullload_vcan.py")
+_LOOP = {"selected": False}
+
+
+def _rank(item: pytest.Item) -> int:
+    if "closed_loop" in getattr(item, "fixturenames", ()):
+        return 2
+    return 0 if Path(item.path).name in _TIMING_FIRST else 1
+
+
+def _order(items: list[pytest.Item], mine: list[pytest.Item]) -> None:
+    """Reorder the vcan items in place (by :func:`_rank`, stable); other items keep theirs."""
+    slots = [k for k, item in enumerate(items) if item in set(mine)]
+    for k, item in zip(slots, sorted((items[k] for k in slots), key=_rank), strict=True):
+        items[k] = item
+    _LOOP["selected"] = any(_rank(i) == 2 for i in mine)
+
+
+@pytest.fixture(autouse=True)
+def _closed_loop_starts_early(request):
+    """Start the closed loop with the first test after the timing tests, if it is selected."""
+    if _LOOP["selected"] and _rank(request.node) == 1:
         try:
             request.getfixturevalue("closed_loop")
         except (Exception, pytest.skip.Exception):

@@ -6,14 +6,15 @@ candump, the independent witness, captured the runtime's SteerCmd stream; ``pyth
 cantools decode dbc/dbw.dbc`` decodes every captured command; each passes invehicle's own E2E
 checks; the commands the runtime logged as sent are exactly the frames the kernel carried; the
 plant's kit received every one and accepted them all (no bad CRC, no bad counter); the runtime
-read the plant's state through its kernel filters (nothing else reached it) without a
-rejection, and, never engaged (no camera stream in the VM), commanded ENABLE=0 throughout,
-the last frame included.
+read the plant's state through its kernel filters (nothing else reached it), every frame as
+the plant sent it, and, never engaged (no camera stream in the VM), commanded ENABLE=0
+throughout, the last frame included.
 
-Not judged: the 50 Hz. Beside the other tests the emulated guest starves both processes (the
-plant reported 30+ s of stalls, the runtime a command jitter p99 near 300 ms, 14 commands/s in
-a run at low host load), so the rate is reported and only required to show a live commander;
-the runtime's timing is measured where it means something, by tests/hil on the host.
+Not judged: the 50 Hz, nor that the runtime read every frame. Beside the other tests the
+emulated guest starves both processes (the plant reported 13-35 s of stalls, the runtime a
+command jitter p99 of 40-300 ms and 10-17 commands/s, and it read a fraction of the plant's
+frames), so the rate is reported and only required to show a live commander; the runtime's
+timing and losslessness are measured where they mean something, by tests/hil on the host.
 """
 
 from __future__ import annotations
@@ -30,6 +31,12 @@ from .helpers import cantools_line, cantools_signals, first_mismatch, read_frame
 from .loop import CMD_ID, RUN_S, ClosedLoop
 
 pytestmark = pytest.mark.vcan
+
+
+def _in_order_within(small: list, big: list) -> bool:
+    """``small`` is ``big`` with some items left out (order kept)."""
+    it = iter(big)
+    return all(any(x == y for y in it) for x in small)
 
 
 def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant(
@@ -68,7 +75,17 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     ours = [f for f in logged if f.can_id == CMD_ID]
     assert not (problem := first_mismatch(ours, captured)), problem
     assert {f.can_id for f in logged} == {CMD_ID, 0x100, 0x107}  # kernel filters: state only
-    assert summary["e2e_rejections"] == 0, summary
+    # What reached the runtime is what the plant sent, in order, nothing altered. A starved
+    # reader loses frames (its socket overflows), and a 2-bit rolling counter that comes round
+    # to the same value after a loss is a repeat to the kit's rule: bad_counter is the only
+    # rejection such a loss can cause, and the only one allowed here.
+    state = [(f.can_id, f.data) for f in logged if f.can_id != CMD_ID]
+    plant_log = [f for f in read_frames(loop.folder / "plant.can.log") if f.can_id != CMD_ID]
+    sent = [(f.can_id, f.data) for f in plant_log]
+    assert state and _in_order_within(state, sent), "the runtime got frames the plant never sent"
+    meanwhile = sum(1 for f in plant_log if captured[0].t <= f.t <= captured[-1].t)
+    rejected = summary["reader"]["rejected"]
+    assert set(rejected) <= {"bad_counter"}, rejected
     kit = plant["kit"]
     assert plant["plant"]["rx_frames"] == len(captured) == kit["valid"], plant["plant"]
     assert plant["bad_crc"] == 0 and plant["bad_rc"] == 0, kit
@@ -77,7 +94,8 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
         f"(torch and the model in the emulated guest), then ran {RUN_S:g} s; candump captured "
         f"{len(captured)} SteerCmd ({rate:.1f}/s, longest gap {gap:.2f} s: the guest starves "
         f"the 50 Hz commander), all decoded by cantools, accepted by invehicle's checks and "
-        f"equal to the runtime's own bus.log; plant kit {kit}; runtime read "
-        f"{len(logged) - len(ours)} state frames, engaged {summary['engaged_s']} s, E2E "
-        f"rejections {summary['e2e_rejections']}"))
+        f"equal to the runtime's own bus.log; plant kit {kit}; the runtime read {len(state)} "
+        f"state frames of the {meanwhile} the plant sent while it ran (in order, unaltered; "
+        f"rejected {rejected}), "
+        f"engaged {summary['engaged_s']} s"))
     assert gap <= 5.0, f"the commander stalled for {gap:.1f} s"
