@@ -30,17 +30,17 @@ __all__ = ["raw_sockets", "Proc", "spawn", "start_listening", "invehicle", "run"
 
 SOCKET_WAIT_S = 180.0  # a Python CLI starts in 5-30 s in the emulated guest, depending on load
 _RCVLISTS = Path("/proc/net/can")
-# Timing tolerances of played logs, as (span error, p50, p99) in seconds, for the two players
-# in the emulated guest; the figures measured there under the host's usual load (2-core host,
-# load average 4-6, 2026-12-12) are in the comments and in docs/vcan.md. Both players schedule
-# on absolute deadlines, so the last frame lands on time even when single frames are late: the
-# span error stays small. Single frames wait whenever the host preempts the guest's vCPU (up to
-# ~0.3 s here). invehicle replay parses and sends in Python at ~1,200 frames/s flat out in the
-# guest, so its frames run later in bursts than canplayer's; on real hardware both are within
-# milliseconds (tests/bus/test_replay.py measures the player's drift precisely, on the host).
+# Timing tolerances of played logs, as (drift, p50, p99) in seconds (see :func:`timing`), for
+# the two players in the emulated guest; the figures measured there, with the 2-core host at
+# load average 1-8 (2026-12-12), are in the comments and in docs/vcan.md. Both players schedule
+# on absolute deadlines, so they do not drift even when single frames are late. Single frames
+# wait whenever the host preempts the guest's vCPU (up to ~0.3 s here). invehicle replay
+# parses and sends in Python at 300-1,200 frames/s flat out in the guest, so its frames run
+# late in bursts where canplayer's do not; on real hardware both are within milliseconds
+# (tests/bus/test_replay.py measures the player's drift precisely, on the host).
 TOLERANCE = {
-    "canplayer": (0.10, 0.05, 0.50),  # measured: span -3 ms, p50 3 ms, p99 90-190 ms
-    "invehicle replay": (1.00, 0.25, 2.00),  # measured at speed 0.25: +265 ms, 47 ms, 712 ms
+    "canplayer": (0.10, 0.05, 0.50),  # measured: p50 0.3-5 ms, p99 4-190 ms
+    "invehicle replay": (1.00, 0.25, 2.00),  # at speed 0.1: p50 4-165 ms, p99 29-525 ms
 }
 
 
@@ -212,30 +212,34 @@ def timing(sent: Sequence[Frame], got: Sequence[Frame], speed: float = 1.0) -> d
 
     A frame's offset is its receive time minus its log time / speed, less the median offset:
     the constant latency (start-up, the first frame's own delay) is taken out, what remains is
-    how early (negative) or late each frame was against the typical one. ``span_error`` is the
-    last frame's (drift over the whole run), ``p50``/``p99``/``max`` describe |offset|.
+    how early (negative) or late each frame was against the typical one. ``drift`` is the
+    drift: the median offset of the last 5% of frames less that of the first 5% (a median, so
+    one frame held up by the host does not count as drift); ``p50``/``p99``/``max`` describe
+    |offset|.
     """
     assert len(sent) == len(got) and sent
     t0, r0 = sent[0].t, got[0].t
     raw = [(g.t - r0) - (s.t - t0) / speed for s, g in zip(sent, got, strict=True)]
     typical = statistics.median(raw)
     offsets = [o - typical for o in raw]
+    edge = max(1, len(offsets) // 20)
     magnitude = sorted(abs(o) for o in offsets)
-    return {"span_error": offsets[-1], "p50": statistics.median(magnitude),
+    return {"drift": statistics.median(offsets[-edge:]) - statistics.median(offsets[:edge]),
+            "p50": statistics.median(magnitude),
             "p99": magnitude[int(0.99 * (len(magnitude) - 1))], "max": magnitude[-1],
             "log_span": sent[-1].t - t0, "bus_span": got[-1].t - r0}
 
 
 def timing_text(t: dict[str, float]) -> str:
     """One line of :func:`timing`'s figures in ms, for the summary."""
-    return (f"span error {t['span_error'] * 1e3:+.1f} ms, |offset| p50 {t['p50'] * 1e3:.1f} ms, "
+    return (f"drift {t['drift'] * 1e3:+.1f} ms, |offset| p50 {t['p50'] * 1e3:.1f} ms, "
             f"p99 {t['p99'] * 1e3:.1f} ms, max {t['max'] * 1e3:.1f} ms")
 
 
 def check_timing(player: str, t: dict[str, float]) -> None:
     """Fail unless :func:`timing`'s figures are within ``player``'s :data:`TOLERANCE`."""
     span, p50, p99 = TOLERANCE[player]
-    assert abs(t["span_error"]) <= span, f"{player}: span error beyond {span} s: {t}"
+    assert abs(t["drift"]) <= span, f"{player}: drift beyond {span} s: {t}"
     assert t["p50"] <= p50, f"{player}: median offset beyond {p50} s: {t}"
     assert t["p99"] <= p99, f"{player}: 99th-percentile offset beyond {p99} s: {t}"
 
