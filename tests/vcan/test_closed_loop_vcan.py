@@ -12,7 +12,7 @@ throughout, the last frame included.
 
 Not judged: the 50 Hz, nor that the runtime read every frame. Beside the other tests the
 emulated guest starves both processes (the plant reported 13-35 s of stalls, the runtime a
-command jitter p99 of 40-300 ms and 10-17 commands/s, and it read a fraction of the plant's
+command jitter p99 of 40-300 ms and 10-42 commands/s, and it read a fraction of the plant's
 frames), so the rate is reported and only required to show a live commander; the runtime's
 timing and losslessness are measured where they mean something, by tests/hil on the host.
 """
