@@ -133,8 +133,9 @@ class VmGroup:
                "VCANVM_TIMEOUT": str(VM_TIMEOUT_S), "VCANVM_QUIET": "1",
                "PYTHONDONTWRITEBYTECODE": "1"}
         # plugins the group does not use cost seconds each at the guest's emulated speed
-        cmd = [str(_runner()), sys.executable, "-m", "pytest", "-p", "no:cacheprovider",
-               "-p", "no:hypothesispytest", "-p", "no:pytest_cov", "-q", "-rN", f"--timeout={TEST_TIMEOUT_S}", f"--basetemp={SESSION / 'guest-tmp'}",
+        cmd = [str(_runner()), sys.executable, "-m", "pytest", "-q", "-rN",
+               "-p", "no:cacheprovider", "-p", "no:hypothesispytest", "-p", "no:pytest_cov",
+               f"--timeout={TEST_TIMEOUT_S}", f"--basetemp={SESSION / 'guest-tmp'}",
                *self.nodeids]
         (SESSION / "timeline.jsonl").unlink(missing_ok=True)
         self.launched = time.time()
@@ -242,6 +243,11 @@ def _report(item: pytest.Item, when: str, outcome: str, text: str | None) -> Tes
 
 _GROUP: VmGroup | None = None
 _DIRECT = {"selected": 0, "failed": 0}  # direct mode (vcan0 on this host)
+_CONFIG: list[pytest.Config] = []  # for serialising reports (a report does not carry it)
+
+
+def pytest_configure(config):
+    _CONFIG.append(config)
 
 
 @pytest.hookimpl(trylast=True)
@@ -294,13 +300,6 @@ def pytest_runtest_logreport(report):
     with open(SESSION / "reports.jsonl", "a") as fh:
         fh.write(json.dumps(data) + "\n")
         fh.flush()
-
-
-_CONFIG: list[pytest.Config] = []
-
-
-def pytest_configure(config):
-    _CONFIG.append(config)
 
 
 def pytest_collection_finish(session):
