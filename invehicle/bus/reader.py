@@ -84,6 +84,9 @@ class BusReader(can.Listener):
         self.codec = codec
         self.validator = validator if validator is not None else FrameValidator(codec, channels)
         self.clock = clock
+        # Live buses stamp frames with the kernel's receive time on the wall clock; only then
+        # can a frame's own timestamp bound its age (an injected test clock has another base).
+        self._frame_time_bounds_age = clock is time.time
         self._lock = threading.RLock()
         self._arrived = threading.Condition(self._lock)
         self._latest: dict[str, tuple[DecodedFrame, float]] = {}
@@ -99,7 +102,12 @@ class BusReader(can.Listener):
     # -- Notifier side -------------------------------------------------------------------------
 
     def on_message_received(self, msg: can.Message) -> None:
+        # Freshness counts from when the frame reached this machine (the kernel's receive
+        # timestamp on socketcan/udp_multicast), not from when this thread got to it: a reader
+        # running seconds behind a loaded bus must see those frames as old, not fresh.
         received = self.clock()
+        if self._frame_time_bounds_age and msg.timestamp > 0:
+            received = min(received, msg.timestamp)
         with self._lock:
             verdict = self.validator.check(msg)
             self._frames_seen += 1

@@ -197,3 +197,15 @@ def test_open_vehicle_reader_over_udp_multicast_uses_epoch_receive_times(dbw, mc
     assert update.value == pytest.approx(5.0)
     assert before - 0.01 <= update.t <= after + 0.01
     assert reader.field_is_fresh("speed", now=update.t + 0.1)
+
+
+def test_a_frame_processed_late_counts_as_old_from_its_receive_time(dbw):
+    """A reader running behind a loaded bus must not call seconds-old frames fresh."""
+    import time as _time
+
+    reader = VehicleReader(dbw)  # the wall clock, as on a live bus
+    encoder = FrameEncoder(dbw.codec())
+    reader.on_message_received(encoder.frame("SteerReport1", _report(angle_deg=1.0),
+                                             timestamp=_time.time() - 8.0))
+    assert reader.field_age("angle") == pytest.approx(8.0, abs=0.5)
+    assert not reader.field_is_fresh("angle")
