@@ -1,0 +1,1 @@
+"""Training, evaluation, reports and the results command (docs/results.md)."""
