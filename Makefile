@@ -28,6 +28,9 @@ test: $(STAMP) lint
 
 bench: $(STAMP)
 	$(PY) tools/bench/bus.py
+	$(PY) tools/bench/sim.py
+	$(PY) tools/bench/model.py
+	$(PY) tools/bench/runtime.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
