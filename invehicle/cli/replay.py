@@ -43,9 +43,9 @@ def add_subparser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.realtime:
-        from ..runtime.sched import realtime_process
+        from ..realtime import request_realtime
 
-        realtime_process(priority=10)  # a car's bus and camera do not wait for a busy host
+        request_realtime()  # a car's bus and camera do not wait for a busy host
     path = Path(args.log)
     if path.is_dir():
         return replay_drive(path, args)

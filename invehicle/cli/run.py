@@ -56,7 +56,7 @@ def add_subparser(subparsers) -> None:
                              "bus.log then holds only those")
     parser.add_argument("--realtime", action="store_true",
                         help="run the process at SCHED_RR priority 20 (else nice -10), "
-                             "advisable on a busy machine; see invehicle/runtime/sched.py")
+                             "advisable on a busy machine; see invehicle/realtime.py")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.set_defaults(func=run)

@@ -32,11 +32,11 @@ from ..camera.registry import open_camera, parse_camera_spec
 from ..control.limits import load_safety_config
 from ..control.safety import Safety
 from ..errors import ConfigError
+from ..realtime import RUNTIME_PRIORITY, request_realtime
 from ..vehicle.profile import load_profile
 from .pipeline import Runtime
 from .predictor import Predictor, file_sha256, load_predictor
 from .runfolder import RunFolder, new_run_dir
-from .sched import realtime_process
 
 __all__ = ["ENGAGE_MODES", "RuntimeConfig", "open_runtime"]
 
@@ -82,7 +82,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
     parse_bus_spec(cfg.bus)  # syntax errors before anything is loaded or opened
     parse_camera_spec(cfg.camera)
     profile = load_profile(cfg.vehicle)
-    scheduling = realtime_process() if cfg.realtime else "normal"  # before any thread
+    scheduling = request_realtime(RUNTIME_PRIORITY) if cfg.realtime else "normal"  # before any thread
     safety_cfg = load_safety_config(cfg.safety, auto_engage=cfg.engage == "auto")
     offset = _camera_offset(cfg)
     closers = []

@@ -132,7 +132,7 @@ class Runtime:
                                    on_bus_error=self.board.note_bus_error,
                                    on_sent=self._on_sent, clock=clock)
         self.counts: Counter = Counter()
-        self.scheduling = "normal"  # what the builder was granted (see sched.py)
+        self.scheduling = "normal"  # what the builder was granted (see invehicle/realtime.py)
         self.started: float | None = None
         self._engaged_since: float | None = None
         self._engaged_s = 0.0

@@ -65,7 +65,7 @@ class PlantConfig:
     bus_log: Path | None = None
     report: Path | None = None
     channel: str = "can0"
-    scheduling: str = "normal"  # what the OS granted (see invehicle.sim.realtime)
+    scheduling: str = "normal"  # what the OS granted (see invehicle/realtime.py)
 
 
 class Plant:

@@ -24,7 +24,7 @@ import can
 
 from invehicle.bus.codec import checksum_of
 from invehicle.bus.spec import open_bus
-from invehicle.sim.realtime import make_realtime
+from invehicle.realtime import request_realtime
 from invehicle.vehicle.profile import load_profile
 
 BURST = 6  # > the 5 consecutive failures that fault the safety layer
@@ -35,7 +35,7 @@ FLOOD_IDS = range(0x300, 0x380)
 
 def main(argv: list[str]) -> int:
     bus_spec, mode, seconds, out = argv[0], argv[1], float(argv[2]), argv[3]
-    make_realtime()
+    request_realtime()
     bus = open_bus(bus_spec)
     print("READY", flush=True)
     try:

@@ -18,12 +18,12 @@ import time
 import zmq
 
 from invehicle.camera.stream import HEADER
-from invehicle.sim.realtime import make_realtime
+from invehicle.realtime import request_realtime
 
 
 def main(argv: list[str]) -> int:
     src, dst, events_path = argv[:3]
-    make_realtime()  # part of the plant's camera: the same priority as the plant
+    request_realtime()  # part of the plant's camera: the same priority as the plant
     ctx = zmq.Context.instance()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.CONFLATE, 1)

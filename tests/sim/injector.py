@@ -17,8 +17,8 @@ import can
 
 from invehicle.bus.codec import FrameEncoder
 from invehicle.bus.spec import open_bus
+from invehicle.realtime import request_realtime
 from invehicle.sim.controller import Controller, ControllerConfig
-from invehicle.sim.realtime import make_realtime
 from invehicle.sim.truth import TruthSubscriber
 from invehicle.vehicle.profile import load_profile
 
@@ -30,7 +30,7 @@ FLAGS = ("BAD_CRC", "BAD_RC", "TIMEOUT", "ENABLED", "OVERRIDE_ACTIVE")
 def main(argv: list[str]) -> int:
     bus_spec, truth_spec, seed, seconds, out = argv[:5]
     if "--realtime" in argv:
-        make_realtime()
+        request_realtime()
     profile = load_profile("dbw")
     bus = open_bus(bus_spec)
     truth = TruthSubscriber(truth_spec)
