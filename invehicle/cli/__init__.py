@@ -57,6 +57,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ImportError as exc:
         if args.debug:
             raise
-        print(f"invehicle {args.command}: error: missing dependency {exc.name or exc}; "
-              f"install it with: pip install {exc.name or ''}", file=sys.stderr)
+        print(f"invehicle {args.command}: error: {_import_problem(exc)}", file=sys.stderr)
         return 2
+
+
+# import name -> the distribution that provides it, where the two differ
+_DISTRIBUTIONS = {"can": "python-can", "cv2": "opencv-python-headless", "zmq": "pyzmq",
+                  "filterpy": "filterpy", "onnxruntime": "onnxruntime", "yaml": "pyyaml"}
+
+
+def _import_problem(exc: ImportError) -> str:
+    """One line for an ImportError: a missing third-party package gets its pip name; a failure
+    inside invehicle itself is a broken install or a bug, and installing 'invehicle.x' from PyPI
+    would be exactly the wrong advice."""
+    name = exc.name or ""
+    top = name.partition(".")[0]
+    if top == "invehicle" or not isinstance(exc, ModuleNotFoundError):
+        return (f"could not import {name or 'a module'} ({exc}); the installation is broken "
+                f"or this is a bug: reinstall with 'make venv' or rerun with --debug")
+    return (f"missing dependency {top}; install it with: "
+            f"pip install {_DISTRIBUTIONS.get(top, top)}")

@@ -69,11 +69,6 @@ def _add_generate(sub) -> None:
                    help="camera resolution (default: calib/camera.toml's, 640x480)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="render in N worker processes (output identical for any N)")
-    p.add_argument("--perturb", action="store_true",
-                   help="recovery episodes for training: every 3-7 s the human lapses (drifts "
-                        "towards 0.35-1.1 m off the centre, or holds the wheel), then steers "
-                        "back; the lapses are listed in perturb.csv and left out of training "
-                        "losses (off by default: the drive is then unchanged)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_generate)
 
@@ -142,7 +137,6 @@ def _calib(size):
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from ..sim.driver import PerturbConfig
     from ..sim.generate import generate_drive
 
     if args.jobs < 1:
@@ -150,8 +144,7 @@ def _generate(args: argparse.Namespace) -> int:
     command = "invehicle " + shlex.join(sys.argv[1:])
     result = generate_drive(args.output, minutes=args.minutes, seed=args.seed,
                             calib=_calib(args.size), jobs=args.jobs, progress=not args.quiet,
-                            command=command,
-                            perturb=PerturbConfig() if args.perturb else None)
+                            command=command)
     print(f"{result.root}: {result.frames} frames, {result.can_frames} CAN frames, "
           f"{result.sim_seconds:.0f} s of drive in {result.wall_seconds:.1f} s "
           f"({result.frames_per_s:.0f} frames/s, {result.realtime_ratio:.1f}x real time)",

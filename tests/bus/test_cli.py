@@ -182,3 +182,17 @@ def test_demo_summarises_the_real_log_even_without_shared_data():
     assert re.search(r"angle\s+[-+]\d+\.\d+ \.\.\s+[-+]\d+\.\d+ rad\s+332 updates", out)
     assert re.search(r"speed\s+\+\d+\.\d+ \.\.\s+\+\d+\.\d+ m/s\s+331 updates", out)
     assert "bad_counter          2" in out and out.count("reordered (counter") == 2
+
+
+def test_import_errors_name_the_right_fix():
+    """A missing third-party package names its pip distribution; a failed import inside
+    invehicle itself (a circular import, a broken install) must not tell the user to
+    'pip install invehicle.x', which does not exist."""
+    from invehicle.cli import _import_problem
+
+    missing = ModuleNotFoundError("No module named 'cv2'", name="cv2")
+    assert _import_problem(missing).endswith("pip install opencv-python-headless")
+    ours = ImportError("cannot import name 'X' from partially initialized module",
+                       name="invehicle.sim.driver")
+    line = _import_problem(ours)
+    assert "pip install" not in line and "invehicle.sim.driver" in line and "bug" in line
