@@ -89,6 +89,10 @@ def add_subparser(subparsers) -> None:
     g.add_argument("--delta-output", action="store_true",
                    help="the head predicts the change from the fed-back state (not in the "
                         "paper; used for measured feedback)")
+    g.add_argument("--fed-back", type=_fields, metavar="F[,F]",
+                   help="which previous state fields reach the network (default "
+                        "speed,torque,angle; e.g. speed,torque so a measured-feedback model "
+                        "cannot copy the wheel angle; not in the paper)")
     g.add_argument("--fc-dropout", type=float)
     g.add_argument("--conv-dropout", type=float)
     g.add_argument("--seed", type=int, default=0)
@@ -114,7 +118,19 @@ def _overrides(args: argparse.Namespace) -> dict:
         out["aggregate_pool"] = (args.aggregate_pool[1], args.aggregate_pool[0])  # (h, w)
     if args.delta_output:
         out["delta_output"] = True
+    if args.fed_back:
+        out["fed_back"] = args.fed_back
     return out
+
+
+def _fields(text: str) -> tuple[str, ...]:
+    from ..model.config import FIELDS
+
+    names = tuple(f.strip() for f in text.split(",") if f.strip())
+    bad = [f for f in names if f not in FIELDS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"expected some of {','.join(FIELDS)}, got {text!r}")
+    return names
 
 
 def run(args: argparse.Namespace) -> int:

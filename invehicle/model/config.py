@@ -35,6 +35,11 @@ class ModelConfig:
     ``delta_output`` (not in the paper): the final FC predicts the change from the fed-back
     state, ``y_t = y_{t-1} + FC(...)``, so holding the measured state is the default and the
     output is not bounded by what the LSTM saw in training (used for measured feedback).
+    ``fed_back`` (not in the paper): which of the previous (speed, torque, angle) reach the
+    network; the others are fed back as zero. Leaving the angle out stops a measured-feedback
+    model from learning to copy the measured wheel angle (which predicts the next one so well
+    that vision is hardly needed open loop, and which in closed loop makes the car hold its
+    steering instead of correcting a drift: the "inertia problem" of behaviour cloning).
     """
 
     preset: str = "cpu"
@@ -57,6 +62,7 @@ class ModelConfig:
     convlstm: bool = True
     feedback_mode: str = "autoregressive"
     delta_output: bool = False
+    fed_back: tuple[str, ...] = FIELDS
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "layers", tuple(tuple(int(v) for v in layer)
@@ -89,6 +95,10 @@ class ModelConfig:
         if self.aggregate_pool is not None and (len(self.aggregate_pool) != 2
                                                 or min(self.aggregate_pool) < 1):
             raise ModelError("model config: aggregate_pool must be (height, width) >= 1")
+        object.__setattr__(self, "fed_back", tuple(self.fed_back))
+        if not self.fed_back or any(f not in FIELDS for f in self.fed_back):
+            raise ModelError(f"model config: fed_back must name some of {', '.join(FIELDS)}, "
+                             f"got {self.fed_back!r}")
         if self.delta_output and not self.feedback:
             raise ModelError("model config: delta_output needs the state feedback")
         if self.convlstm_kernel % 2 != 1:

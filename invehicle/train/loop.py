@@ -27,6 +27,7 @@ from tqdm import tqdm
 from ..data.clips import Sequence, mirrored
 from ..errors import DataError, ModelError
 from ..model.checkpoint import load_checkpoint, save_checkpoint
+from ..model.config import FIELDS
 from ..model.norm import Normaliser
 from .ddp import DDPContext, all_reduce_sum, wrap
 from .evaluate import ModelUnderTest, predict_sequence, rmse
@@ -91,7 +92,9 @@ class Trainer:
         self.out = Path(out)
         self.provenance = dict(provenance or {})
         if hasattr(model, "feedback_mask"):
-            model.feedback_mask.copy_(norm.tensors()[2])
+            # fields never labelled, and fields the config does not feed back, are fed as 0
+            fed = torch.tensor([float(f in model.config.fed_back) for f in FIELDS])
+            model.feedback_mask.copy_(norm.tensors()[2] * fed)
         self.task = make_task(model, norm, batch=cfg.batch, frame_batch=cfg.frame_batch,
                               run_windows=cfg.run_windows, aux_weight=cfg.aux_weight,
                               rank=ddp.rank if ddp else 0, world=ddp.world if ddp else 1)

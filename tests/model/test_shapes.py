@@ -58,6 +58,7 @@ def test_pilotnet_layers() -> None:
 @pytest.mark.parametrize("bad", [
     dict(feedback_mode="sometimes"), dict(width=8, height=8), dict(clip_frames=3),
     dict(layers=((4, 0, 3, 1),)), dict(crop_top=0.9, crop_bottom=0.1), dict(fc_dropout=1.0),
+    dict(fed_back=()), dict(fed_back=("yaw",)),
 ])
 def test_bad_configs_are_one_line_errors(bad: dict) -> None:
     with pytest.raises(ModelError) as info:
@@ -81,6 +82,8 @@ def test_config_round_trip() -> None:
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
     cfg = preset("cpu", aggregate_pool=(4, 8), delta_output=True)
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    cfg = preset("cpu", fed_back=["speed", "torque"])  # a list, as read back from JSON
+    assert cfg.fed_back == ("speed", "torque") and ModelConfig.from_dict(cfg.to_dict()) == cfg
 
 
 def test_aggregate_pool_grids() -> None:

@@ -182,3 +182,41 @@ def test_cli_model_switches() -> None:
                                       "--input-size", "160x80", "--crop-top", "0.4"])
     assert _overrides(args) == {"width": 160, "height": 80, "crop_top": 0.4,
                                 "aggregate_pool": (4, 8), "delta_output": True}
+
+
+def test_fed_back_fields_leave_the_angle_out() -> None:
+    """--fed-back speed,torque: after the Trainer sets the feedback mask, the measured angle
+    fed back has no effect on any output (the model cannot copy it), while speed still does."""
+    from invehicle.cli import build_parser
+    from invehicle.cli.train import _overrides
+    from invehicle.train.loop import Trainer
+
+    args = build_parser().parse_args(["train", "--data", "udacity:x", "-o", "y",
+                                      "--fed-back", "speed,torque"])
+    assert _overrides(args) == {"fed_back": ("speed", "torque")}
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--data", "x", "-o", "y", "--fed-back", "yaw"])
+
+    torch.manual_seed(0)
+    cfg = tiny_config(feedback_mode="measured", delta_output=True, fed_back=("speed", "torque"))
+    seq = random_sequence(40, cfg)
+    model = DeepSteering(cfg)
+    norm = Normaliser((10.0, 0.0, 0.0), (1.0, 1.0, 0.2), (True, True, True))
+    Trainer(model, norm, [seq], [], TrainConfig(), Path("unused"))
+    assert model.feedback_mask.tolist() == [1.0, 1.0, 0.0]
+    with torch.no_grad():  # a trained-looking head: every input matters
+        model.head.weight.normal_()
+    model.eval()
+    clip = torch.rand(1, 3, cfg.clip_frames, cfg.height, cfg.width) * 2 - 1
+    valid = torch.ones(1, cfg.predicted_per_clip, dtype=torch.bool)
+    prev = torch.zeros(1, cfg.predicted_per_clip, 3)
+    with torch.no_grad():
+        base, _ = model(clip, None, prev, valid)
+        angle = prev.clone()
+        angle[..., 2] = 3.0
+        same, _ = model(clip, None, angle, valid)
+        speed = prev.clone()
+        speed[..., 0] = 3.0
+        other, _ = model(clip, None, speed, valid)
+    assert torch.equal(base, same)
+    assert not torch.allclose(base, other)
