@@ -21,12 +21,12 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
-import platform
 import statistics
 import sys
 import time
 from pathlib import Path
+
+from machine import describe_machine, pin_one_core
 
 from invehicle.bus.logio import LogReader
 from invehicle.bus.validate import DecodedFrame
@@ -42,13 +42,6 @@ def _default_log() -> Path:
     return full if full.is_file() else project_root() / "tests/fixtures/rav4/can.log.gz"
 
 
-def _pin_one_core() -> str:
-    """Run on one core, as the claim is per core; returns which (or why not)."""
-    if not hasattr(os, "sched_setaffinity"):
-        return "not pinned (no sched_setaffinity)"
-    core = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {core})
-    return f"pinned to core {core}"
 
 
 def _timed(fn, repeats: int) -> list[float]:
@@ -78,21 +71,10 @@ def _cantools(profile, frames):
     return run
 
 
-def _machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"{platform.system()} {platform.release()}")
 
 
 def measure(log: Path, vehicle: str, channel: str, repeats: int) -> dict:
-    pinned = _pin_one_core()
+    pinned = pin_one_core()
     profile = load_profile(vehicle)
     start = time.perf_counter()
     reader = LogReader(log)
@@ -115,7 +97,7 @@ def measure(log: Path, vehicle: str, channel: str, repeats: int) -> dict:
     worst = rows["pipeline, decoded only"]
     return {
         "log": str(log), "vehicle": vehicle, "channel": channel, "repeats": repeats,
-        "machine": _machine(), "cpu": pinned, "date": datetime.date.today().isoformat(),
+        "machine": describe_machine(), "cpu": pinned, "date": datetime.date.today().isoformat(),
         "bus_limit_fps": BUS_LIMIT_FPS, "rows": rows,
         "us_per_frame_decoded": 1e6 / worst["fps_median"],
         "ratio_to_bus_limit": worst["fps_median"] / BUS_LIMIT_FPS,

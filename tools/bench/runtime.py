@@ -26,8 +26,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
-import platform
 import signal
 import subprocess
 import sys
@@ -37,6 +35,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+from machine import describe_machine
 
 from invehicle.bus.logio import LogReader
 from invehicle.paths import project_root
@@ -47,20 +46,6 @@ TARGET_P99_MS = 50.0  # one frame period at 20 FPS
 CMD_ID = 0x210
 
 
-def _machine() -> str:
-    model = platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import torch
-
-    return (f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"torch {torch.__version__}, {platform.system()} {platform.release()}, load "
-            f"{os.getloadavg()[0]:.1f}")
 
 
 def _cli(*args: str) -> list[str]:
@@ -170,6 +155,12 @@ def _drive(args, tmp: Path) -> Path:
     return drive
 
 
+def _machine_with_torch() -> str:
+    import torch
+
+    return describe_machine(f"torch {torch.__version__}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", default=str(project_root() / "models" /
@@ -220,7 +211,7 @@ def report(results: dict, args) -> None:
             cells = [str(r[key]) for r in results.values()]
         print(f"{label:34} {cells[0]:>12} {cells[1]:>12}")
     stream = results["streaming"]
-    summary = {"machine": _machine(), "date": datetime.date.today().isoformat(),
+    summary = {"machine": _machine_with_torch(), "date": datetime.date.today().isoformat(),
                "checkpoint": args.checkpoint, "rounds": args.rounds,
                "latency_p50_ms": stream["latency_p50_ms"],
                "latency_p99_ms": stream["latency_p99_ms"],

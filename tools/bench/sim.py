@@ -23,8 +23,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -32,6 +30,7 @@ import time
 from pathlib import Path
 
 import cv2
+from machine import describe_machine, pin_one_core
 
 from invehicle.camera.calib import load_camera_calib
 from invehicle.sim.generate import generate_drive
@@ -42,25 +41,8 @@ REALTIME_FPS = 20.0
 SIZES = ((640, 480), (320, 240))
 
 
-def _pin_one_core() -> str:
-    if not hasattr(os, "sched_setaffinity"):
-        return "not pinned (no sched_setaffinity)"
-    core = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {core})
-    return f"pinned to core {core}"
 
 
-def _machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"OpenCV {cv2.__version__}, {platform.system()} {platform.release()}")
 
 
 GAP_S = 20.0  # drive between two chunks of kept frames
@@ -98,7 +80,7 @@ def _time(fn, items, repeats: int) -> tuple[float, float]:
 
 
 def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int) -> dict:
-    pinned = _pin_one_core()
+    pinned = pin_one_core()
     cv2.setNumThreads(1)
     world, states = _states(seed, frames, chunks)
     base = load_camera_calib()
@@ -121,7 +103,7 @@ def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int
         }
     gen = _generate(seed, generate_s, base)
     return {
-        "machine": _machine(), "cpu": pinned, "date": datetime.date.today().isoformat(),
+        "machine": describe_machine(f"OpenCV {cv2.__version__}"), "cpu": pinned, "date": datetime.date.today().isoformat(),
         "seed": seed, "frames": frames, "chunks": chunks, "repeats": repeats,
         "baseline_fps": REALTIME_FPS,
         "rows": rows, "generate": gen,
