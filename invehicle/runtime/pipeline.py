@@ -156,8 +156,9 @@ class Runtime:
         notifier = self.reader.start(self.bus, kernel_filters=self.kernel_filters)
         notifier.add_listener(self.folder.listener)
         self.commander.start()
-        for name, target in (("camera", self._camera_loop), ("model", self._model_loop)):
-            thread = threading.Thread(target=target, name=name, daemon=True)
+        for name, body in (("camera", self._camera_frames), ("model", self._model_frames)):
+            thread = threading.Thread(target=self._guarded, args=(name, body), name=name,
+                                      daemon=True)
             thread.start()
             self._threads.append(thread)
         log.info("runtime started (%s)", self.scheduling)
@@ -253,14 +254,16 @@ class Runtime:
                 self._engaged_since = None
         self.folder.transition(transition.as_dict())
 
-    # -- camera thread -----------------------------------------------------------------------
-    def _camera_loop(self) -> None:
+    def _guarded(self, name: str, body) -> None:
+        """A worker thread's body; an exception there is a bug: the thread ends, its input
+        ages, and the safety layer faults on the timeout (counted and logged, not silent)."""
         try:
-            self._camera_frames()
-        except Exception:  # a bug: the thread ends, its input ages and the safety layer faults
+            body()
+        except Exception:
             self.counts["thread_died"] += 1
-            log.exception("runtime: the camera thread died (steering will time out)")
+            log.exception("runtime: the %s thread died (steering will time out)", name)
 
+    # -- camera thread -----------------------------------------------------------------------
     def _camera_frames(self) -> None:
         while not self._stop.is_set():
             started = time.monotonic()
@@ -295,13 +298,6 @@ class Runtime:
             self.counts["model_skipped"] += 1
 
     # -- model thread ------------------------------------------------------------------------
-    def _model_loop(self) -> None:
-        try:
-            self._model_frames()
-        except Exception:  # a bug: the thread ends, its input ages and the safety layer faults
-            self.counts["thread_died"] += 1
-            log.exception("runtime: the model thread died (steering will time out)")
-
     def _model_frames(self) -> None:
         last_t: float | None = None
         while not self._stop.is_set():

@@ -107,3 +107,21 @@ def test_percentiles_ignore_missing_values():
     assert percentiles([]) == {"n": 0}
     out = percentiles([1.0, None, math.nan, 3.0])
     assert out["n"] == 2 and out["p50"] == 2.0 and out["max"] == 3.0
+
+
+def test_a_worker_thread_that_raises_is_counted_and_logged(caplog):
+    """A bug in the camera or model thread ends that thread, but not silently: it is counted
+    (summary.json) and logged with its traceback; the safety layer then faults on the
+    input's timeout (tested end to end by the fault tests)."""
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from invehicle.runtime.pipeline import Runtime
+
+    def broken() -> None:
+        raise ZeroDivisionError("a bug")
+
+    fake = SimpleNamespace(counts=Counter())
+    Runtime._guarded(fake, "model", broken)
+    assert fake.counts["thread_died"] == 1
+    assert "the model thread died" in caplog.text and "ZeroDivisionError" in caplog.text
