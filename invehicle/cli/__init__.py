@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 # import name -> the distribution that provides it, where the two differ
 _DISTRIBUTIONS = {"can": "python-can", "cv2": "opencv-python-headless", "zmq": "pyzmq",
-                  "filterpy": "filterpy", "onnxruntime": "onnxruntime", "yaml": "pyyaml"}
+                  "tomli_w": "tomli-w"}
 
 
 def _import_problem(exc: ImportError) -> str:

@@ -6,7 +6,8 @@ import argparse
 
 from ..bus.spec import DEFAULT_BUS
 
-__all__ = ["add_bus_option", "add_vehicle_option", "positive_float", "summary_line"]
+__all__ = ["add_bus_option", "add_realtime_option", "add_vehicle_option", "positive_float",
+           "summary_line"]
 
 
 def add_bus_option(parser: argparse.ArgumentParser, required: bool = False) -> None:
@@ -20,6 +21,14 @@ def add_vehicle_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicle", default="dbw", metavar="NAME",
                         help="vehicle profile: calib/vehicles/NAME.toml or a .toml path "
                              "(default dbw)")
+
+
+def add_realtime_option(parser: argparse.ArgumentParser, priority: int, why: str) -> None:
+    """``--realtime`` for the closed-loop processes (invehicle/realtime.py says why they need
+    it and why the runtime's priority is above the plant's); ``why``: for this command."""
+    parser.add_argument("--realtime", action="store_true",
+                        help=f"run the process at SCHED_RR priority {priority} (else nice -10): "
+                             f"{why}; see invehicle/realtime.py")
 
 
 def positive_float(text: str) -> float:

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from ._common import add_bus_option, positive_float
+from ..realtime import PLANT_PRIORITY, request_realtime
+from ._common import add_bus_option, add_realtime_option, positive_float
 
 NAME = "replay"
 
@@ -34,18 +35,15 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--camera-out", metavar="SPEC",
                         help="drive folders: camera stream to publish the frames on, e.g. "
                              "zmq:tcp://127.0.0.1:5560")
-    parser.add_argument("--realtime", action="store_true",
-                        help="run at SCHED_RR priority 10 (else nice -10): on a busy machine "
-                             "frames would otherwise go out late")
+    add_realtime_option(parser, PLANT_PRIORITY,
+                        "on a busy machine frames would otherwise go out late")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.realtime:
-        from ..realtime import request_realtime
-
-        request_realtime()  # a car's bus and camera do not wait for a busy host
+        request_realtime(PLANT_PRIORITY)  # a car's bus and camera do not wait for a busy host
     path = Path(args.log)
     if path.is_dir():
         return replay_drive(path, args)

@@ -11,7 +11,8 @@ import signal
 import sys
 import threading
 
-from ._common import add_bus_option, add_vehicle_option, positive_float
+from ..realtime import RUNTIME_PRIORITY
+from ._common import add_bus_option, add_realtime_option, add_vehicle_option, positive_float
 
 NAME = "run"
 
@@ -54,9 +55,8 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--kernel-filters", action="store_true",
                         help="receive only the profile's messages (socketcan: in the kernel); "
                              "bus.log then holds only those")
-    parser.add_argument("--realtime", action="store_true",
-                        help="run the process at SCHED_RR priority 20 (else nice -10), "
-                             "advisable on a busy machine; see invehicle/realtime.py")
+    add_realtime_option(parser, RUNTIME_PRIORITY,
+                        "above the plant, advisable on a busy machine")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.set_defaults(func=run)

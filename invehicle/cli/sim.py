@@ -19,7 +19,8 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from ._common import add_bus_option, positive_float
+from ..realtime import PLANT_PRIORITY, request_realtime
+from ._common import add_bus_option, add_realtime_option, positive_float
 
 NAME = "sim"
 
@@ -116,17 +117,12 @@ def _add_controller(sub) -> None:
 
 
 def _add_realtime(p) -> None:
-    p.add_argument("--realtime", action="store_true",
-                   help="ask for real-time scheduling (SCHED_RR, else nice -10), as control "
-                        "loops on a car run; advisable on a busy machine")
+    add_realtime_option(p, PLANT_PRIORITY, "as control loops on a car run; advisable on a "
+                                           "busy machine")
 
 
 def _maybe_realtime(args: argparse.Namespace) -> str:
-    if not args.realtime:
-        return "normal"
-    from ..realtime import request_realtime
-
-    return request_realtime()
+    return request_realtime(PLANT_PRIORITY) if args.realtime else "normal"
 
 
 def _calib(size):
