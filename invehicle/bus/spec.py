@@ -7,7 +7,11 @@ code here; options are passed to python-can as keyword arguments. ``config`` (or
 defers to python-can's own configuration: the ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``
 environment variables and ``~/.canrc``; ``config:SECTION`` picks a section of that file.
 
-One option is ours, not python-can's: ``rcvbuf=BYTES`` sizes the kernel receive buffer of a
+``udp_multicast`` buses are opened through :mod:`invehicle.bus.udp_local`, which keeps them on
+this host (loopback only, bound to the group); ``iface=ADDRESS`` is the explicit opt-in to a
+LAN. That holds for a ``config`` spec that resolves to udp_multicast too.
+
+One more option is ours, not python-can's: ``rcvbuf=BYTES`` sizes the kernel receive buffer of a
 socket-based bus. python-can's ``udp_multicast`` drops datagrams as soon as the receiver falls
 behind the kernel's default buffer (about 200 KiB, a few dozen milliseconds at full bus load),
 so for that interface we ask for :data:`UDP_DEFAULT_RCVBUF` unless told otherwise
@@ -19,13 +23,15 @@ from __future__ import annotations
 import errno
 import logging
 import socket
+import uuid
 from dataclasses import dataclass, field
 
 import can
 
 from ..errors import BusError, ConfigError
+from .udp_local import HostLocalUdpMulticastBus, check_udp_options
 
-__all__ = ["DEFAULT_BUS", "BusSpec", "parse_bus_spec", "open_bus", "VCAN_HOWTO",
+__all__ = ["DEFAULT_BUS", "BusSpec", "parse_bus_spec", "open_bus", "VCAN_HOWTO", "private_udp_spec",
            "UDP_DEFAULT_RCVBUF", "set_receive_buffer", "receive_buffer_size"]
 
 log = logging.getLogger(__name__)
@@ -35,7 +41,7 @@ VCAN_HOWTO = ("sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
               "sudo ip link set up {ch}")
 UDP_DEFAULT_RCVBUF = 8 * 1024 * 1024  # bytes: ~1 s of 7,407 frames/s at ~1 KiB kernel cost each
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux; Python does not export it
-_LOCAL_OPTIONS = ("rcvbuf",)
+_LOCAL_OPTIONS = ("rcvbuf", "iface")
 
 
 @dataclass(frozen=True)
@@ -82,6 +88,19 @@ def parse_bus_spec(spec: str | None) -> BusSpec:
     return BusSpec(interface, channel.strip() or None, options)
 
 
+def private_udp_spec(tag: int | None = None) -> str:
+    """A host-local udp_multicast group and port of the caller's own (no cross-talk).
+
+    The one place the demo, the tests and the benches get a multicast bus from, so none of
+    them can name an ``iface`` and put its traffic on the network. ``tag`` picks the group
+    deterministically; None draws a random one.
+    """
+    tag = uuid.uuid4().int if tag is None else tag
+    group = f"239.74.{tag % 250 + 1}.{(tag >> 8) % 250 + 1}"
+    port = 20000 + (tag >> 16) % 30000
+    return f"udp_multicast:{group},port={port}"
+
+
 def open_bus(spec: str | BusSpec | None = DEFAULT_BUS, **kwargs: object) -> can.BusABC:
     """Open the bus ``spec`` names; a failure is a BusError with one line saying what to do.
 
@@ -89,14 +108,26 @@ def open_bus(spec: str | BusSpec | None = DEFAULT_BUS, **kwargs: object) -> can.
     """
     parsed = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
     options = {**parsed.options, **kwargs}
+    interface, channel = parsed.interface, parsed.channel
+    if interface is None:
+        interface, channel, options = _resolve_config(parsed, options)
     rcvbuf = options.pop("rcvbuf", None)
-    if rcvbuf is None and parsed.interface == "udp_multicast":
-        rcvbuf = UDP_DEFAULT_RCVBUF
+    if interface == "udp_multicast":
+        try:
+            check_udp_options(channel, {**options, **({"rcvbuf": rcvbuf} if rcvbuf else {})})
+        except ConfigError as exc:
+            raise BusError(f"{parsed}: {exc}") from None
+        if rcvbuf is None:
+            rcvbuf = UDP_DEFAULT_RCVBUF
+    elif "iface" in options:
+        raise BusError(f"{parsed}: iface= applies to udp_multicast only")
     try:
-        if parsed.interface is None:  # python-can reads env / ~/.canrc itself
+        if interface == "udp_multicast":
+            bus: can.BusABC = HostLocalUdpMulticastBus(str(channel), **options)
+        elif interface is None:  # python-can reads env / ~/.canrc itself
             bus = can.Bus(context=parsed.context, **options)
         else:
-            bus = can.Bus(interface=parsed.interface, channel=parsed.channel, **options)
+            bus = can.Bus(interface=interface, channel=channel, **options)
     except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
         raise BusError(_explain(parsed, exc)) from exc
     if rcvbuf:
@@ -106,6 +137,23 @@ def open_bus(spec: str | BusSpec | None = DEFAULT_BUS, **kwargs: object) -> can.
             bus.shutdown()
             raise BusError(f"{parsed}: {exc}") from exc
     return bus
+
+
+def _resolve_config(parsed: BusSpec, options: dict[str, object]
+                    ) -> tuple[str | None, str | None, dict[str, object]]:
+    """What python-can's configuration names, so a udp_multicast there is host-local too."""
+    try:
+        config = dict(can.util.load_config(context=parsed.context))
+    except (can.CanError, ValueError, OSError, KeyError):
+        return None, None, options  # can.Bus reports it, with _explain's advice
+    interface = config.pop("interface", None)
+    if interface != "udp_multicast":
+        return None, None, options
+    channel = config.pop("channel", None)
+    config.pop("context", None)
+    config.pop("auto_reset", None)
+    config = {k: _number_or_text(v) if isinstance(v, str) else v for k, v in config.items()}
+    return "udp_multicast", None if channel is None else str(channel), {**config, **options}
 
 
 def set_receive_buffer(bus: can.BusABC, size: int) -> int:
@@ -143,7 +191,7 @@ def receive_buffer_size(bus: can.BusABC) -> int:
 
 def _explain(spec: BusSpec, exc: Exception) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
-    cause = exc.__cause__ or exc.__context__
+    cause = exc.__cause__ or (None if exc.__suppress_context__ else exc.__context__)
     if cause is not None and str(cause) and str(cause) not in text:
         text = f"{text} ({' '.join(str(cause).split())})"
     if spec.interface == "socketcan":
@@ -159,10 +207,9 @@ def _explain(spec: BusSpec, exc: Exception) -> str:
     if spec.interface == "udp_multicast":
         if "msgpack" in text:
             return f"{spec}: the udp_multicast interface needs msgpack: pip install msgpack"
-        if "multicast" in text:
-            return (f"{spec}: cannot join the multicast group ({text}); the host needs a "
-                    f"multicast route, e.g. a default route or: "
-                    f"sudo ip route add 224.0.0.0/4 dev lo")
+        if "iface" in spec.options:
+            return (f"{spec}: {text} (iface= must be the address of one of this host's "
+                    f"interfaces, one with MULTICAST in 'ip link')")
     if spec.interface is None:
         return (f"{spec}: python-can's configuration names no usable bus ({text}); set "
                 f"CAN_INTERFACE and CAN_CHANNEL, write ~/.canrc, or pass --bus INTERFACE:CHANNEL")

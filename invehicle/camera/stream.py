@@ -4,6 +4,10 @@ Spec strings name the endpoint: ``zmq:tcp://127.0.0.1:5560`` or ``zmq:ipc:///tmp
 (any ZeroMQ endpoint after ``zmq:``). The publisher *binds* (it is the camera: the simulator's
 plant, or ``invehicle replay``), subscribers *connect*; either may start first.
 
+A publisher binds to loopback or ``ipc://`` only, unless its spec ends in ``,lan=true``: a
+``tcp://*``, ``tcp://0.0.0.0`` or LAN-address endpoint would let any host on the network
+read the camera (and, for the truth stream, the car's pose), so it must be asked for.
+
 Wire format, one ZeroMQ message per frame (single-part, so the subscriber can use
 ``ZMQ_CONFLATE``): a 32-byte little-endian header ``magic "IVCF", version u8 (1), encoding u8
 (0 raw BGR, 1 JPEG), width u16, height u16, reserved u16, capture_ns i64, seq u64, payload
@@ -19,6 +23,7 @@ are counted (:attr:`FrameSubscriber.malformed`) and skipped, never raised.
 
 from __future__ import annotations
 
+import ipaddress
 import struct
 import time
 from dataclasses import dataclass
@@ -28,7 +33,7 @@ import numpy as np
 from ..errors import ConfigError
 from .frame import Frame
 
-__all__ = ["StreamSpec", "parse_stream_spec", "FramePublisher", "FrameSubscriber",
+__all__ = ["StreamSpec", "parse_stream_spec", "bind_local", "FramePublisher", "FrameSubscriber",
            "HEADER", "ENCODINGS"]
 
 HEADER = struct.Struct("<4sBBHHHqQI")  # 32 bytes
@@ -40,22 +45,57 @@ ENCODINGS = {"raw": 0, "jpeg": 1}
 @dataclass(frozen=True)
 class StreamSpec:
     endpoint: str  # a ZeroMQ endpoint, e.g. tcp://127.0.0.1:5560
+    lan: bool = False  # a publisher may bind to a non-loopback address
 
     def __str__(self) -> str:
-        return f"zmq:{self.endpoint}"
+        return f"zmq:{self.endpoint}" + (",lan=true" if self.lan else "")
+
+    def is_host_local(self) -> bool:
+        """True for ipc://, inproc:// and tcp:// on a loopback address or ``lo``."""
+        transport, _, address = self.endpoint.partition("://")
+        if transport != "tcp":
+            return True
+        host = address.rpartition(":")[0].strip("[]")
+        if host in ("localhost", "lo"):
+            return True
+        try:
+            return ipaddress.ip_address(host).is_loopback
+        except ValueError:  # "*", an interface name, a host name
+            return False
 
 
 def parse_stream_spec(spec: str) -> StreamSpec:
-    """``zmq:ENDPOINT`` -> StreamSpec; a ConfigError names what is wrong."""
-    scheme, sep, endpoint = (spec or "").partition(":")
+    """``zmq:ENDPOINT[,lan=true]`` -> StreamSpec; a ConfigError names what is wrong."""
+    scheme, sep, rest = (spec or "").partition(":")
     if scheme != "zmq" or not sep:
         raise ConfigError(f"camera stream {spec!r}: expected zmq:ENDPOINT, e.g. "
                           "zmq:tcp://127.0.0.1:5560 or zmq:ipc:///tmp/cam.sock")
+    endpoint, *pairs = rest.split(",")
+    lan = False
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if key.strip() != "lan" or value.strip().lower() not in ("true", "false", "1", "0"):
+            raise ConfigError(f"camera stream {spec!r}: the only option is lan=true")
+        lan = value.strip().lower() in ("true", "1")
     transport, sep, address = endpoint.partition("://")
     if transport not in ("tcp", "ipc", "inproc") or not sep or not address:
         raise ConfigError(f"camera stream {spec!r}: endpoint must be tcp://HOST:PORT, "
                           "ipc://PATH or inproc://NAME")
-    return StreamSpec(endpoint)
+    return StreamSpec(endpoint, lan)
+
+
+def bind_local(socket, spec: StreamSpec, what: str) -> None:
+    """Bind ``socket`` to ``spec``, refusing a non-loopback address unless ``lan=true``."""
+    import zmq
+
+    if not spec.is_host_local() and not spec.lan:
+        raise ConfigError(f"{what} {spec}: binding there lets other hosts connect; use "
+                          f"tcp://127.0.0.1:PORT or ipc://PATH, or add ,lan=true to publish "
+                          f"on the network")
+    try:
+        socket.bind(spec.endpoint)
+    except zmq.ZMQError as exc:
+        raise ConfigError(f"{what} {spec}: cannot bind: {exc}") from exc
 
 
 def _context():
@@ -84,10 +124,10 @@ class FramePublisher:
         self._socket.setsockopt(zmq.SNDHWM, max(1, int(hwm)))
         self._socket.setsockopt(zmq.LINGER, 0)
         try:
-            self._socket.bind(self.spec.endpoint)
-        except zmq.ZMQError as exc:
+            bind_local(self._socket, self.spec, "camera stream")
+        except ConfigError:
             self._socket.close()
-            raise ConfigError(f"camera stream {self.spec}: cannot bind: {exc}") from exc
+            raise
         self.sent = 0
 
     def publish(self, frame: Frame) -> int:

@@ -21,7 +21,6 @@ import signal
 import subprocess
 import sys
 import time
-import uuid
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -76,8 +75,9 @@ def default_bus() -> str:
     """vcan0 when the kernel has it; otherwise a udp_multicast group of this run's own."""
     if Path("/sys/class/net/vcan0").exists():
         return "socketcan:vcan0"
-    tag = uuid.uuid4().int
-    return f"udp_multicast:239.74.163.{tag % 200 + 20},port={43000 + (tag >> 8) % 2000}"
+    from ..bus.spec import private_udp_spec
+
+    return private_udp_spec()
 
 
 def _checkpoint(given: str | None) -> Path:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import time
 
-from ..camera.stream import StreamSpec, parse_stream_spec
+from ..camera.stream import StreamSpec, bind_local, parse_stream_spec
 from ..errors import ConfigError
 
 __all__ = ["TruthPublisher", "TruthSubscriber", "FIELDS"]
@@ -28,10 +28,10 @@ class TruthPublisher:
         self._socket.setsockopt(zmq.SNDHWM, 4)
         self._socket.setsockopt(zmq.LINGER, 0)
         try:
-            self._socket.bind(self.spec.endpoint)
-        except zmq.ZMQError as exc:
+            bind_local(self._socket, self.spec, "truth stream")
+        except ConfigError:
             self._socket.close()
-            raise ConfigError(f"truth stream {self.spec}: cannot bind: {exc}") from exc
+            raise
 
     def publish(self, record: dict) -> None:
         import zmq

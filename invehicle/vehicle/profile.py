@@ -130,6 +130,8 @@ class _Builder:
         self.path, self.raw = path, raw
 
     def fail(self, key: str, problem: str) -> ConfigError:
+        if not key.isprintable():  # a quoted TOML key may hold a newline: keep one line
+            key = repr(key)[1:-1]
         return ConfigError(f"{self.path}: {key}: {problem}")
 
     def get(self, table: dict, key: str, kind: type | tuple, where: str, default: Any = ...) -> Any:

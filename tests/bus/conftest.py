@@ -6,11 +6,11 @@ there) and the full minute in ../shared/data (skipped with a reason when absent)
 
 from __future__ import annotations
 
-import uuid
 from pathlib import Path
 
 import pytest
 
+from invehicle.bus.spec import private_udp_spec
 from invehicle.vehicle.profile import VehicleProfile, load_profile
 
 from .helpers import EXCERPT, FULL, REPORT
@@ -46,7 +46,4 @@ def real_log(request) -> Path:
 @pytest.fixture()
 def mcast_group() -> str:
     """A udp_multicast spec unique to this test: its own group and port, no cross-talk."""
-    tag = uuid.uuid4().int
-    group = f"239.74.{(tag >> 8) % 250 + 1}.{tag % 250 + 1}"
-    port = 20000 + (tag >> 16) % 30000
-    return f"udp_multicast:{group},port={port}"
+    return private_udp_spec()

@@ -12,13 +12,13 @@ import signal
 import subprocess
 import sys
 import time
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from invehicle.bus.logio import LogReader
+from invehicle.bus.spec import private_udp_spec
 from invehicle.bus.validate import FrameValidator
 from invehicle.vehicle.profile import load_profile
 
@@ -33,8 +33,7 @@ VELOCITY_ID = CODEC.spec("VehicleVelocity").message.frame_id
 
 def bus_spec() -> str:
     """A udp_multicast group and port of this test's own (no cross-talk with other runs)."""
-    tag = uuid.uuid4().int
-    return f"udp_multicast:239.74.{tag % 200 + 30}.{(tag >> 8) % 250 + 1},port={46000 + (tag >> 16) % 3000}"
+    return private_udp_spec()
 
 
 @dataclass

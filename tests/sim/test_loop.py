@@ -12,7 +12,6 @@ for real-time scheduling (--realtime), as control loops on a car do: this machin
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from invehicle.bus.spec import private_udp_spec
 from invehicle.camera.stream import FrameSubscriber
 from invehicle.vehicle.profile import load_profile
 from invehicle.vehicle.stream import StateStream, decode_log
@@ -33,10 +33,9 @@ FAULT_S = 22.0
 PROFILE = load_profile("dbw")
 
 
-def _bus_spec(k: int) -> str:
+def _bus_spec() -> str:
     """A multicast group and port of this test run's own (no cross-talk with parallel runs)."""
-    n = os.getpid() % 200
-    return f"udp_multicast:239.74.{163 + k}.{20 + n},port={47000 + 3 * n + k}"
+    return private_udp_spec()
 
 
 INJECTOR = Path(__file__).with_name("injector.py")
@@ -71,7 +70,7 @@ def _reap(procs: list[subprocess.Popen], timeout: float) -> None:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("loop")
-    specs = {name: _bus_spec(k) for k, name in enumerate(("reference", "zigzag", "fault"))}
+    specs = {name: _bus_spec() for name in ("reference", "zigzag", "fault")}
     procs: list[subprocess.Popen] = []
     out: dict = {"tmp": tmp}
     camera = f"zmq:ipc://{tmp}/cam.sock"

@@ -38,6 +38,7 @@ import numpy as np
 from machine import describe_machine
 
 from invehicle.bus.logio import LogReader
+from invehicle.bus.spec import private_udp_spec
 from invehicle.paths import project_root
 from invehicle.runtime.report import read_table
 
@@ -53,8 +54,7 @@ def _cli(*args: str) -> list[str]:
 
 
 def _bus() -> str:
-    tag = uuid.uuid4().int
-    return f"udp_multicast:239.74.{tag % 200 + 30}.{(tag >> 8) % 250 + 1},port={44000 + tag % 1500}"
+    return private_udp_spec()
 
 
 def _wait_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> None:
