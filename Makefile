@@ -24,7 +24,7 @@ lint: $(STAMP)
 
 test: $(STAMP) lint
 	$(PY) -m pytest
-	$(PY) -m pytest -q -p no:cacheprovider tests/control --cov --cov-config=tests/control/coverage.ini
+	$(PY) -m pytest -q -p no:cacheprovider tests/control tests/runtime/test_sync.py --cov --cov-config=tests/control/coverage.ini
 
 bench: $(STAMP)
 	$(PY) tools/bench/bus.py

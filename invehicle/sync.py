@@ -15,7 +15,9 @@ Frames that cannot be used are dropped and counted in :attr:`FrameStateAligner.c
 passed on silently: ``duplicate`` (same capture_ns as the previous frame), ``out_of_order``
 (older than the previous frame: a recurrent model must see time move forward) and, live only,
 ``late`` (captured more than ``max_late_s`` before now: steering on it would be steering on the
-past). A frame with no state yet (no CAN sample so far, or older than the kept history) is
+past) and, live only, ``future`` (captured more than :data:`~invehicle.timecheck.MAX_FUTURE_S`
+after now: a clock fault; it is dropped *without* becoming "the previous frame", so one frame
+stamped an hour ahead cannot make every later frame out of order). A frame with no state yet (no CAN sample so far, or older than the kept history) is
 passed on with ``state=None`` and counted as ``no_state``; the safety layer will not engage on
 it because the vehicle state is not fresh.
 """
@@ -37,6 +39,7 @@ from filterpy.kalman import predict as kf_predict
 from .camera.calib import load_camera_calib
 from .camera.frame import Frame
 from .errors import ConfigError
+from .timecheck import check_clock_offset, is_future
 from .vehicle.fields import FieldUpdate
 from .vehicle.state import EstimatorParams, StateEstimator, VehicleState, state_from
 
@@ -121,11 +124,12 @@ class FrameStateAligner:
             self.mode = SyncMode(mode)
         except ValueError:
             raise ConfigError(f"sync mode {mode!r}: expected live or offline") from None
-        if max_late_s <= 0:
-            raise ConfigError(f"sync: max_late_s must be positive, got {max_late_s!r}")
+        if not 0 < max_late_s <= 10.0:
+            raise ConfigError(f"sync: max_late_s must be in (0, 10] s, got {max_late_s!r}")
         self.states = states
-        self.offset_s = (load_camera_calib().camera_to_can_offset_s if offset_s is None
-                         else float(offset_s))
+        self.offset_s = check_clock_offset(
+            load_camera_calib().camera_to_can_offset_s if offset_s is None else offset_s,
+            "sync: camera-to-CAN offset")
         self.max_late_s = max_late_s
         self.clock = clock
         self.counts: Counter = Counter()
@@ -136,9 +140,13 @@ class FrameStateAligner:
         t = frame.capture_ns / 1e9 + self.offset_s
         latency = None
         if self.mode is SyncMode.LIVE:
-            latency = (self.clock() if now is None else now) - t
-            if latency > self.max_late_s:
+            now = self.clock() if now is None else now
+            latency = now - t
+            if is_future(now, t):
+                return self._drop("future", frame, f"{-latency:.3f} s ahead of now")
+            if not latency <= self.max_late_s:  # NaN (a broken clock) is late, never fresh
                 return self._drop("late", frame, f"{latency * 1e3:.0f} ms old")
+            latency = max(latency, 0.0)
         if self._last_ns is not None:
             if frame.capture_ns == self._last_ns:
                 return self._drop("duplicate", frame, "same capture time as the previous")

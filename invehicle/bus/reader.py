@@ -82,11 +82,13 @@ class BusReader(can.Listener):
     def __init__(self, codec: MessageCodec, *, channels: Iterable[str] | None = None,
                  clock: Clock = time.time, validator: FrameValidator | None = None) -> None:
         self.codec = codec
-        self.validator = validator if validator is not None else FrameValidator(codec, channels)
         self.clock = clock
         # Live buses stamp frames with the kernel's receive time on the wall clock; only then
-        # can a frame's own timestamp bound its age (an injected test clock has another base).
+        # can a frame's own timestamp bound its age (an injected test clock has another base),
+        # and only then is a frame stamped ahead of the clock one from the future.
         self._frame_time_bounds_age = clock is time.time
+        self.validator = validator if validator is not None else FrameValidator(
+            codec, channels, clock=clock if self._frame_time_bounds_age else None)
         self._lock = threading.RLock()
         self._arrived = threading.Condition(self._lock)
         self._latest: dict[str, tuple[DecodedFrame, float]] = {}

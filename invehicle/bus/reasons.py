@@ -23,6 +23,7 @@ class Reason(StrEnum):
     FD_FRAME = "fd_frame"  # CAN FD frame on a classic-CAN DBC message
     OTHER_CHANNEL = "other_channel"  # on a channel the profile does not listen to
     INVALID_VALUE = "invalid_value"  # a field's signal holds its "invalid" marker value
+    BAD_TIME = "bad_time"  # timestamp not finite, or (live) ahead of the reader's clock
 
 
 REASON_TEXT: dict[str, str] = {
@@ -37,6 +38,7 @@ REASON_TEXT: dict[str, str] = {
     "fd_frame": "CAN FD frame for a classic-CAN message",
     "other_channel": "on a channel that is not the vehicle bus",
     "invalid_value": "signal holds its 'invalid' marker",
+    "bad_time": "timestamp not finite, or from the future (live buses)",
     "malformed_line": "log line that could not be parsed",
 }
 

@@ -11,6 +11,11 @@ as skipped); without one, every frame goes to the single bus.
 
 Hand-written rather than python-can's MessageSync, which has no speed factor, no loop and
 no lateness measurement; the deadlines are computed the same way.
+
+A log may hold steering commands (a run folder's ``bus.log`` does: its SteerCmd frames carry
+ENABLE=1 and valid CRCs). ``refuse`` names the frame IDs the player must never transmit
+(the vehicle's command message, unless the user asks otherwise): they are counted
+(``refused``) and not sent.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ class ReplayStats:
 
     sent: int = 0
     skipped: int = 0  # frames of channels the route map does not name
+    refused: int = 0  # frames of refused IDs (the command message) not sent
     send_errors: int = 0  # frames the bus refused (counted, not raised)
     passes: int = 0
     log_span_s: float = 0.0  # ts_last - ts_first, summed over passes (log time)
@@ -53,7 +59,8 @@ class ReplayStats:
         return self.total_late_s / self.sent if self.sent else 0.0
 
     def as_dict(self) -> dict:
-        return {"sent": self.sent, "skipped": self.skipped, "send_errors": self.send_errors,
+        return {"sent": self.sent, "skipped": self.skipped, "refused": self.refused,
+                "send_errors": self.send_errors,
                 "passes": self.passes, "log_span_s": self.log_span_s, "wall_s": self.wall_s,
                 "max_late_s": self.max_late_s, "mean_late_s": self.mean_late_s,
                 "late_frames": self.late_frames, "end_error_s": self.end_error_s,
@@ -80,12 +87,14 @@ class LogPlayer:
     ``source``: a function returning a fresh iterable of messages (called once per pass, so a
     log file is streamed, not held in memory). ``bus``: where every frame goes without a route
     map. ``routes``: log channel -> bus; when given, unmapped channels are skipped.
-    ``speed``: 2.0 plays twice as fast. ``clock``/``sleep``: injectable for tests.
+    ``speed``: 2.0 plays twice as fast. ``refuse``: (arbitration ID, is_extended) pairs never
+    sent. ``clock``/``sleep``: injectable for tests.
     """
 
     def __init__(self, source: Callable[[], Iterable[can.Message]], *,
                  bus: can.BusABC | None = None, routes: Mapping[str, can.BusABC] | None = None,
                  speed: float = 1.0, loop: bool = False,
+                 refuse: Iterable[tuple[int, bool]] = (),
                  clock: Callable[[], float] = time.perf_counter,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         if not speed > 0:
@@ -97,6 +106,7 @@ class LogPlayer:
         self.routes = dict(routes or {})
         self.speed = float(speed)
         self.loop = loop
+        self.refuse = frozenset(refuse)
         self.clock = clock
         self.sleep = sleep
         self.stats = ReplayStats()
@@ -155,6 +165,12 @@ class LogPlayer:
         bus = self.bus if not self.routes else self.routes.get(str(msg.channel))
         if bus is None:
             stats.skipped += 1
+            return False
+        if (msg.arbitration_id, bool(msg.is_extended_id)) in self.refuse:
+            stats.refused += 1
+            if stats.refused == 1:
+                log.warning("not sending 0x%X: the vehicle's command message (see "
+                            "--allow-commands)", msg.arbitration_id)
             return False
         msg.channel = None  # socketcan would otherwise address the logged interface by name
         try:

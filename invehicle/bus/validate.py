@@ -7,11 +7,13 @@ raises mid-stream; that is the contract the fuzz tests hold the validator to.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import can
 
+from ..timecheck import is_future
 from .codec import MessageCodec, MessageSpec, checksum_of
 from .counter import CounterVerdict, RollingCounter
 from .reasons import Anomaly, Health, Reason
@@ -55,11 +57,16 @@ class FrameValidator:
     """Checks frames against the DBC and their E2E protection; keeps counters and freshness.
 
     ``channels``: accept only frames whose channel is one of these (for multi-channel logs);
-    ``None`` accepts every channel.
+    ``None`` accepts every channel. ``clock``: on a live bus, "now" on the frames' time base;
+    a frame stamped further ahead of it than clock skew explains is rejected (``bad_time``)
+    before it can become the message's newest, so one frame from the future cannot make
+    every later frame ``stale``. A timestamp that is not finite is ``bad_time`` always.
     """
 
-    def __init__(self, codec: MessageCodec, channels: Iterable[str] | None = None) -> None:
+    def __init__(self, codec: MessageCodec, channels: Iterable[str] | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
         self.codec = codec
+        self.clock = clock
         self.channels = frozenset(channels) if channels is not None else None
         self.health = Health()
         self._counters: dict[tuple[str | None, int], RollingCounter] = {}
@@ -69,6 +76,9 @@ class FrameValidator:
     def check(self, msg: can.Message) -> Verdict:
         channel = None if msg.channel is None else str(msg.channel)
         t = msg.timestamp
+        if not math.isfinite(t) or (self.clock is not None and is_future(self.clock(), t)):
+            return self._reject(t, channel, msg.arbitration_id, None, Reason.BAD_TIME,
+                                f"timestamp {t!r}")
         if msg.is_error_frame:
             return self._reject(t, channel, msg.arbitration_id, None, Reason.ERROR_FRAME)
         if self.channels is not None and channel not in self.channels:

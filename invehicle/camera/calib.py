@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from ..paths import calib_dir
+from ..timecheck import check_clock_offset
 
 __all__ = ["CameraCalib", "load_camera_calib"]
 
@@ -47,6 +48,11 @@ class CameraCalib:
 
 
 _REQUIRED = ("width", "height", "fps", "fx", "fy", "cx", "cy", "mount_height_m", "pitch_deg")
+# Physical ranges: a camera image of up to 16k px a side, a mount on a road vehicle.
+_RANGES = {"width": (1, 16384), "height": (1, 16384), "fps": (0.1, 1000.0),
+           "fx": (1.0, 1e5), "fy": (1.0, 1e5), "cx": (-1e5, 1e5), "cy": (-1e5, 1e5),
+           "mount_height_m": (0.1, 10.0), "mount_forward_m": (-20.0, 20.0),
+           "pitch_deg": (-90.0, 90.0)}
 
 
 def load_camera_calib(path: str | Path | None = None, table: dict | None = None) -> CameraCalib:
@@ -67,17 +73,28 @@ def load_camera_calib(path: str | Path | None = None, table: dict | None = None)
         value = cam.get(key)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise ConfigError(f"{where}: camera.{key}: expected a number, got {value!r}")
-    if cam["width"] <= 0 or cam["height"] <= 0 or cam["fps"] <= 0:
-        raise ConfigError(f"{where}: camera.width/height/fps must be positive")
+    for key, (low, high) in _RANGES.items():
+        value = cam.get(key, low)
+        if (not isinstance(value, (int, float)) or isinstance(value, bool)
+                or not math.isfinite(value) or not low <= value <= high):
+            raise ConfigError(f"{where}: camera.{key}: {value!r} is outside {low:g}..{high:g}")
+    if cam["width"] < 1 or cam["height"] < 1 or cam["fps"] <= 0 or cam["fx"] <= 0 \
+            or cam["fy"] <= 0:
+        raise ConfigError(f"{where}: camera.width/height/fps/fx/fy must be positive")
+    quality = cam.get("jpeg_quality", 90)
+    if not isinstance(quality, int) or isinstance(quality, bool) or not 1 <= quality <= 100:
+        raise ConfigError(f"{where}: camera.jpeg_quality: expected a whole number 1..100, "
+                          f"got {quality!r}")
     clock = table.get("clock", {})
-    offset = clock.get("camera_to_can_offset_s", 0.0) if isinstance(clock, dict) else None
-    if not isinstance(offset, (int, float)) or isinstance(offset, bool):
-        raise ConfigError(f"{where}: clock.camera_to_can_offset_s: expected a number")
+    if not isinstance(clock, dict):
+        raise ConfigError(f"{where}: clock: expected a table")
+    offset = check_clock_offset(clock.get("camera_to_can_offset_s", 0.0),
+                                f"{where}: clock.camera_to_can_offset_s")
     return CameraCalib(
         width=int(cam["width"]), height=int(cam["height"]), fps=float(cam["fps"]),
         fx=float(cam["fx"]), fy=float(cam["fy"]), cx=float(cam["cx"]), cy=float(cam["cy"]),
         mount_height_m=float(cam["mount_height_m"]),
         mount_forward_m=float(cam.get("mount_forward_m", 0.0)),
         pitch_rad=math.radians(float(cam["pitch_deg"])),
-        jpeg_quality=int(cam.get("jpeg_quality", 90)), camera_to_can_offset_s=float(offset),
+        jpeg_quality=quality, camera_to_can_offset_s=offset,
     )

@@ -7,6 +7,16 @@ disengages at the next tick, and enable=0 goes out within one period. Frames are
 absolute deadlines (``start + k * period`` on the monotonic clock), so sleep overshoot never
 accumulates into drift; a tick more than half a period late (the process was stalled) restarts
 the grid from itself, so missed periods are skipped and counted rather than sent in a burst. A send that fails is reported as a bus error to the safety inputs.
+
+The commander cannot die engaged. Everything a tick does (read the inputs, step the safety
+layer, encode, send, hand the record on) is guarded: an exception anywhere faults the safety
+layer with its reason (:meth:`Safety.fault`) and sends an ENABLE=0 frame in the same tick if
+the bus takes one. The frames it can ever be asked to build are encoded once at construction
+(ENABLE=0, and ENABLE=1 at both ends of ``max_angle_deg``), so a profile whose fixed fields
+the DBC cannot carry, or a safety file whose angle limit the command signal cannot hold, is a
+ConfigError before anything is sent. If the thread itself ends for any other reason, the
+reason is kept in :attr:`Commander.failure` and :meth:`Commander.alive` turns False: the
+runtime's supervisor stops the run on that (see :mod:`invehicle.runtime.pipeline`).
 """
 
 from __future__ import annotations
@@ -25,7 +35,7 @@ import numpy as np
 from ..bus.codec import FrameEncoder
 from ..errors import ConfigError
 from ..vehicle.profile import VehicleProfile
-from .safety import Safety, SafetyInputs, SteerCommand
+from .safety import EngageState, Safety, SafetyInputs, SteerCommand
 
 __all__ = ["SentCommand", "Commander"]
 
@@ -72,9 +82,26 @@ class Commander:
         self.records: deque[SentCommand] = deque(maxlen=keep)
         self.counts = {"ticks": 0, "sent": 0, "send_errors": 0, "missed_periods": 0,
                        "reanchored": 0, "tick_errors": 0}
+        self.failure: str | None = None  # why the thread ended, if it ended on its own
         self._lateness: deque[float] = deque(maxlen=10_000)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._check_encodable(profile, safety.limits.max_angle_deg)
+
+    def _check_encodable(self, profile: VehicleProfile, max_angle_deg: float) -> None:
+        """Build every kind of frame once, so none can fail mid-drive (module docstring)."""
+        for enable, angle in ((False, 0.0), (True, max_angle_deg), (True, -max_angle_deg)):
+            command = SteerCommand(0.0, enable, angle, EngageState.DISENGAGED, (), None)
+            try:
+                self.encoder.frame(self.spec.message, self.signals(command), timestamp=0.0)
+            except Exception as exc:  # cantools' range and type errors, NaN fixed fields
+                what = (f"the command at max_angle_deg = {angle:g} deg" if enable
+                        else "the ENABLE=0 command")
+                raise ConfigError(f"vehicle profile {profile.name}: {self.spec.message} cannot "
+                                  f"carry {what} (command.fixed and the safety file's "
+                                  f"limits.max_angle_deg must fit the DBC): "
+                                  f"{' '.join(str(exc).split()) or type(exc).__name__}"
+                                  ) from None
 
     def signals(self, command: SteerCommand) -> dict[str, float]:
         """The DBC signal values for ``command`` (angle in the command signal's unit)."""
@@ -96,9 +123,29 @@ class Commander:
         if self._thread is not None:
             self._thread.join(timeout)
         now = self.clock()
-        self._send(self.safety.shutdown(now), now, 0.0)
+        try:
+            command = self.safety.shutdown(now)
+        except Exception:  # a broken safety object must not cost the car its final ENABLE=0
+            log.exception("commander: safety shutdown failed at %.3f", now)
+            command = _disabled(now)
+        self._guarded_send(command, now, 0.0)
+
+    def alive(self) -> bool:
+        """True while the thread runs (or was never started); False once it has ended
+        without :meth:`stop` having been asked for."""
+        thread = self._thread
+        return thread is None or thread.is_alive() or self._stop.is_set()
 
     def _run(self) -> None:
+        try:
+            self._loop()
+        except BaseException as exc:  # noqa: BLE001 - anything: the supervisor must know
+            self.failure = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            log.critical("commander: thread ended: %s", self.failure, exc_info=True)
+            now = self.clock()
+            self._guarded_send(_disabled(now), now, 0.0)
+
+    def _loop(self) -> None:
         deadline = time.monotonic()
         while not self._stop.is_set():
             delay = deadline - time.monotonic()
@@ -118,17 +165,31 @@ class Commander:
 
     def tick(self, lateness: float = 0.0) -> SentCommand | None:
         """One period's work: ask the safety layer, encode, send. Public for tests and for
-        running without the thread."""
+        running without the thread. Returns None when the tick failed (then the safety layer
+        is faulted and an ENABLE=0 frame went out if the bus took it)."""
         self.counts["ticks"] += 1
         self._lateness.append(lateness)
         now = self.clock()
         try:
             command = self.safety.step(now, self.inputs(now))
-        except Exception:  # a bug upstream: send nothing; the kit times the last command out
+            return self._send(command, now, lateness)
+        except Exception as exc:  # a bug upstream or an unencodable command: fail safe
             self.counts["tick_errors"] += 1
-            log.exception("commander: no command at %.3f (nothing sent)", now)
+            reason = f"tick failed: {type(exc).__name__}: {' '.join(str(exc).split())}"
+            log.exception("commander: %s at %.3f (ENABLE=0 sent instead)", reason, now)
+            try:
+                self.safety.fault(now, reason)
+            except Exception:
+                log.exception("commander: could not fault the safety layer")
+            self._guarded_send(_disabled(now), now, lateness)
             return None
-        return self._send(command, now, lateness)
+
+    def _guarded_send(self, command: SteerCommand, now: float, lateness: float) -> None:
+        """Send ``command`` (an ENABLE=0 one) and never raise: the last resort of a tick."""
+        try:
+            self._send(command, now, lateness)
+        except Exception:
+            log.exception("commander: could not send ENABLE=0 at %.3f", now)
 
     def _send(self, command: SteerCommand, now: float, lateness: float) -> SentCommand:
         frame = self.encoder.frame(self.spec.message, self.signals(command), timestamp=now)
@@ -157,3 +218,8 @@ class Commander:
         jitter = ({"mean_ms": float(late.mean()), "p99_ms": float(np.percentile(late, 99)),
                    "max_ms": float(late.max())} if late.size else {})
         return {**self.counts, "period_ms": self.period * 1e3, "lateness": jitter}
+
+
+def _disabled(now: float) -> SteerCommand:
+    """The ENABLE=0 command the commander falls back to when a tick cannot make its own."""
+    return SteerCommand(now, False, 0.0, EngageState.FAULT, ("commander_error",), None)

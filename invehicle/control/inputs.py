@@ -60,9 +60,10 @@ class InputBoard:
         """The model predicted steering-wheel ``angle`` (rad) for the frame captured at ``t``."""
         self._set(prediction_t=t, prediction_angle=angle)
 
-    def note_e2e(self, run: int) -> None:
-        """The current longest E2E failure run, when no ``e2e_failure_run`` callable is given."""
-        self._set(e2e_failure_run=run)
+    def note_e2e(self, run: int, window_failures: int = 0) -> None:
+        """The current longest E2E failure run (when no ``e2e_failure_run`` callable is
+        given), and the most failures of one message within the safety layer's window."""
+        self._set(e2e_failure_run=run, e2e_window_failures=window_failures)
 
     def note_bus_error(self, t: float, detail: str) -> None:
         """The bus failed at ``t`` (a send or receive error)."""

@@ -5,6 +5,16 @@ The angle limit depends on speed through the kinematic bicycle model: lateral ac
 ``atan(L a_max / v^2)`` and a steering-wheel angle of ``ratio`` times that, never more than the
 absolute ``max_angle_deg``. At 25 m/s that is about 14 deg of steering wheel, at 10 m/s 87 deg;
 below about 4 m/s the absolute limit takes over.
+
+The rate limit always holds. When the speed cap drops below the current command (the car sped
+up, or the speed measurement jumped), the command ramps down to the cap at the rate limit
+rather than jumping to it: a jump is a steering jerk the driver feels and the kit may fault on,
+exactly what the rate limit exists to prevent, whereas the excess over the cap lasts at most
+``|angle| / max_rate`` (2.25 s from full lock at the defaults) and shrinks every tick. A
+disengage would not help: the kit then releases the wheel at once, which is a jump too.
+
+Every number in the file has a physical range (:data:`RANGES`); a value outside it is refused
+in one line naming the key, so a typo like ``max_angle_deg = 4500`` cannot load.
 """
 
 from __future__ import annotations
@@ -43,13 +53,14 @@ class SteeringLimits:
         return min(self.max_angle_deg, self.steering_ratio * math.degrees(road))
 
     def limit(self, target_deg: float, previous_deg: float, speed: float, dt: float) -> float:
-        """``target_deg`` moved at most ``max_rate * dt`` from ``previous_deg``, then clamped to
-        the speed-dependent maximum. The absolute cap wins over the rate limit (it can only
-        pull the command towards zero)."""
-        step = self.max_rate_deg_s * max(dt, 0.0)
-        rated = min(max(target_deg, previous_deg - step), previous_deg + step)
+        """``target_deg`` moved at most ``max_rate * dt`` from ``previous_deg`` and kept within
+        the speed-dependent cap; when the cap lies further from ``previous_deg`` than one
+        rate step, the command heads for the cap at the rate limit (see the module docstring).
+        """
+        step = self.max_rate_deg_s * min(max(dt, 0.0), 1.0)
         cap = self.max_angle_at(speed)
-        return min(max(rated, -cap), cap)
+        capped = min(max(target_deg, -cap), cap)
+        return min(max(capped, previous_deg - step), previous_deg + step)
 
 
 @dataclass(frozen=True)
@@ -61,6 +72,8 @@ class SafetyConfig:
     camera_timeout_s: float = 0.150
     prediction_timeout_s: float = 0.150
     e2e_failure_limit: int = 5
+    e2e_window: int = 50
+    e2e_window_failures: int = 10
     bus_error_hold_s: float = 0.5
     recover_hold_s: float = 0.5
     command_period_s: float = 0.020
@@ -76,9 +89,26 @@ _SCHEMA: dict[str, dict[str, tuple[str, float]]] = {
     "timeouts": {"state_ms": ("state_timeout_s", 1e-3), "camera_ms": ("camera_timeout_s", 1e-3),
                  "prediction_ms": ("prediction_timeout_s", 1e-3)},
     "faults": {"e2e_failures": ("e2e_failure_limit", 1.0),
+               "e2e_window": ("e2e_window", 1.0),
+               "e2e_window_failures": ("e2e_window_failures", 1.0),
                "bus_error_hold_ms": ("bus_error_hold_s", 1e-3),
                "recover_hold_ms": ("recover_hold_s", 1e-3)},
     "command": {"period_ms": ("command_period_s", 1e-3), "auto_engage": ("auto_engage", 1.0)},
+}
+# Physical range of every value, in the file's units (inclusive). Why these bounds:
+# steering wheels turn at most ~3 turns lock to lock (540 deg a side; model output a little
+# more), a human hand moves a wheel at up to ~1,000 deg/s, road cars stay below 10 m/s^2 of
+# lateral acceleration; wheelbases of cars to heavy trucks are 1.5-8 m and steering ratios
+# 8-30. Timeouts shorter than one CAN period or longer than a second are mistakes; the
+# command period must leave the kit's 100 ms timeout several frames.
+RANGES: dict[str, tuple[float, float]] = {
+    "max_angle_deg": (1.0, 540.0), "max_rate_deg_s": (1.0, 1000.0),
+    "max_lateral_accel": (0.1, 10.0), "model_output_max_deg": (1.0, 720.0),
+    "wheelbase_m": (1.5, 8.0), "steering_ratio": (8.0, 30.0),
+    "state_ms": (10.0, 1000.0), "camera_ms": (20.0, 1000.0), "prediction_ms": (20.0, 1000.0),
+    "e2e_failures": (1, 100), "e2e_window": (2, 1000), "e2e_window_failures": (1, 1000),
+    "bus_error_hold_ms": (10.0, 60000.0), "recover_hold_ms": (0.0, 60000.0),
+    "period_ms": (5.0, 50.0),
 }
 _LIMIT_KEYS = {"max_angle_deg", "max_rate_deg_s", "max_lateral_accel", "model_output_max_deg",
                "wheelbase_m", "steering_ratio"}
@@ -101,10 +131,15 @@ def load_safety_config(path: str | Path | None = None, **overrides: Any) -> Safe
     for name, value in overrides.items():
         if name not in values:
             raise ConfigError(f"safety override {name!r}: unknown (known: {sorted(values)})")
-        values[name] = _check(f"override {name}", name, value, 1.0)
+        key, factor = _ATTR[name]
+        in_file_units = (value / factor if isinstance(value, (int, float))
+                         and not isinstance(value, bool) and factor != 1.0 else value)
+        values[name] = _check(f"override {name}", key, in_file_units, factor)
     limits = SteeringLimits(**{k: values.pop(k) for k in _LIMIT_KEYS})
     if limits.model_output_max_deg < limits.max_angle_deg:
         raise ConfigError(f"{where}: limits.model_output_max_deg must be >= max_angle_deg")
+    if values["e2e_window_failures"] > values["e2e_window"]:
+        raise ConfigError(f"{where}: faults.e2e_window_failures must be <= faults.e2e_window")
     return SafetyConfig(limits=limits, **values)
 
 
@@ -124,20 +159,28 @@ def _read(where: Path, raw: dict[str, Any]) -> dict[str, Any]:
         for key, (name, factor) in keys.items():
             if key not in section:
                 raise ConfigError(f"{where}: {table}.{key}: missing")
-            values[name] = _check(f"{where}: {table}.{key}", name, section[key], factor)
+            values[name] = _check(f"{where}: {table}.{key}", key, section[key], factor)
     return values
 
 
-def _check(where: str, name: str, value: Any, factor: float) -> Any:
-    if name == "auto_engage":
+_WHOLE = ("e2e_failures", "e2e_window", "e2e_window_failures")
+_ATTR = {name: (key, factor) for keys in _SCHEMA.values()
+         for key, (name, factor) in keys.items()}
+
+
+def _check(where: str, key: str, value: Any, factor: float) -> Any:
+    """``value`` of the file's ``key`` (or an override's attribute name), range-checked."""
+    if key == "auto_engage":
         if not isinstance(value, bool):
             raise ConfigError(f"{where}: expected true or false, got {value!r}")
         return value
-    if name == "e2e_failure_limit":
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ConfigError(f"{where}: expected a whole number >= 1, got {value!r}")
+    low, high = RANGES[key]
+    if key in _WHOLE:
+        if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+            raise ConfigError(f"{where}: expected a whole number {low:g}..{high:g}, "
+                              f"got {value!r}")
         return value
     if (not isinstance(value, (int, float)) or isinstance(value, bool)
-            or not math.isfinite(value) or value <= 0):
-        raise ConfigError(f"{where}: expected a positive number, got {value!r}")
+            or not math.isfinite(value) or not low <= value <= high):
+        raise ConfigError(f"{where}: expected a number {low:g}..{high:g}, got {value!r}")
     return float(value) * factor

@@ -14,7 +14,13 @@ hold time and a new engage before steering resumes. A disengage request also dis
 ``auto_engage`` until the next engage request.
 
 Pure logic: time is passed in (CAN clock, Unix-epoch s), nothing sleeps or reads a clock, so
-every reason and every limit is testable at exact instants. Thread-safe where it must be:
+every reason and every limit is testable at exact instants. Every age goes through
+:func:`~invehicle.timecheck.age_s`: a time that is missing, not finite or from the future is
+infinitely old, so a watchdog can only fail closed.
+
+The commander reports its own failures (an exception while encoding or sending) through
+:meth:`Safety.fault`: a FAULT at once, held like a bus error, so a tick that cannot build its
+frame can never leave steering engaged. Thread-safe where it must be:
 ``request_engage``/``request_disengage`` may come from any thread; ``step`` runs on the
 commander's.
 """
@@ -28,6 +34,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
+from ..timecheck import age_s
 from ..vehicle.state import VehicleState
 from .limits import SafetyConfig
 
@@ -57,6 +64,7 @@ class Check(StrEnum):
     KIT_FAULT = "kit_fault"  # the kit reports a fault
     E2E_FAILURES = "e2e_failures"  # too many consecutive CRC/counter failures
     BUS_ERROR = "bus_error"  # the bus failed (send error, reader error) recently
+    COMMANDER_ERROR = "commander_error"  # the commander could not build or send a command
 
 
 OVERRIDES = frozenset({Check.DRIVER_TORQUE, Check.DRIVER_OVERRIDE})
@@ -70,7 +78,10 @@ class SafetyInputs:
     the profile's unit (not the filtered one: a gated spike must still count as an override);
     ``frame_t``: capture time of the last camera frame; ``prediction_t``: capture time of the
     frame the last prediction was made for; ``e2e_failure_run``: the longest current run of
-    consecutive E2E failures over the vehicle's messages; ``bus_error_t``: last bus error.
+    consecutive E2E failures over the vehicle's messages; ``e2e_window_failures``: the most
+    E2E failures of one message among its last ``e2e_window`` frames (so a pattern of four
+    bad frames and one good one cannot hide under the consecutive limit); ``bus_error_t``:
+    last bus error.
     """
 
     state: VehicleState | None = None
@@ -81,6 +92,7 @@ class SafetyInputs:
     prediction_t: float | None = None
     prediction_angle: float | None = None
     e2e_failure_run: int = 0
+    e2e_window_failures: int = 0
     bus_error_t: float | None = None
 
 
@@ -125,6 +137,8 @@ class Safety:
         self._clear_since: float | None = None
         self._last: SteerCommand | None = None
         self._shut = False
+        self._fault_t: float | None = None  # last commander fault (held like a bus error)
+        self._fault_reason = ""
 
     # -- operator ----------------------------------------------------------------------------
     def request_engage(self) -> None:
@@ -137,14 +151,22 @@ class Safety:
         with self._lock:
             self._request = "disengage"
 
+    def fault(self, now: float, reason: str) -> None:
+        """The commander failed (``reason``): FAULT now, and every check fails for
+        ``bus_error_hold_s`` after the last such report. Called on the commander's thread."""
+        self._fault_t, self._fault_reason = now, reason
+        if self.state is not EngageState.FAULT and not self._shut:
+            self._clear_since = None
+            self._go(now, EngageState.FAULT, f"{Check.COMMANDER_ERROR.value}: {reason}")
+
     # -- checks ------------------------------------------------------------------------------
     def check(self, now: float, inp: SafetyInputs) -> list[tuple[Check, str]]:
         """Every failing check with a short detail, in a fixed order."""
         cfg, out = self.config, []
         out += self._check_state(now, inp.state)
-        if inp.frame_t is None or now - inp.frame_t > cfg.camera_timeout_s:
+        if not age_s(now, inp.frame_t) <= cfg.camera_timeout_s:
             out.append((Check.CAMERA_TIMEOUT, _age("frame", now, inp.frame_t)))
-        if inp.prediction_t is None or now - inp.prediction_t > cfg.prediction_timeout_s:
+        if not age_s(now, inp.prediction_t) <= cfg.prediction_timeout_s:
             out.append((Check.PREDICTION_TIMEOUT, _age("prediction", now, inp.prediction_t)))
         out += self._check_prediction(inp.prediction_angle)
         thr = self.override_torque
@@ -156,8 +178,13 @@ class Safety:
             out.append((Check.KIT_FAULT, "kit reports a fault"))
         if inp.e2e_failure_run >= cfg.e2e_failure_limit:
             out.append((Check.E2E_FAILURES, f"{inp.e2e_failure_run} consecutive"))
-        if inp.bus_error_t is not None and now - inp.bus_error_t < cfg.bus_error_hold_s:
+        elif inp.e2e_window_failures >= cfg.e2e_window_failures:
+            out.append((Check.E2E_FAILURES, f"{inp.e2e_window_failures} of the last "
+                                            f"{cfg.e2e_window} frames"))
+        if _held(now, inp.bus_error_t, cfg.bus_error_hold_s):
             out.append((Check.BUS_ERROR, _age("bus error", now, inp.bus_error_t)))
+        if _held(now, self._fault_t, cfg.bus_error_hold_s):
+            out.append((Check.COMMANDER_ERROR, self._fault_reason))
         return out
 
     def _check_state(self, now: float, state: VehicleState | None) -> list[tuple[Check, str]]:
@@ -165,11 +192,16 @@ class Safety:
             return [(Check.STATE_STALE, "no vehicle state")]
         if not (math.isfinite(state.angle) and math.isfinite(state.speed)):
             return [(Check.STATE_STALE, "vehicle state not finite")]
-        ages = {f: a + (now - state.t) for f, a in state.age.items()}
+        # a field's last sample time, on the CAN clock: state.t - its age at state.t
+        ages = {f: age_s(now, state.t - a) for f, a in state.age.items()}
+        if not state.age:
+            ages = {"state": age_s(now, state.t)}
         stale = [f for f, a in ages.items() if not a <= self.config.state_timeout_s]
         if stale:
             worst = max(stale, key=lambda f: ages[f])
-            return [(Check.STATE_STALE, f"{worst} {ages[worst] * 1e3:.0f} ms old")]
+            detail = ("missing, not finite or from the future" if ages[worst] == math.inf
+                      else f"{ages[worst] * 1e3:.0f} ms old")
+            return [(Check.STATE_STALE, f"{worst} {detail}")]
         return []
 
     def _check_prediction(self, angle: float | None) -> list[tuple[Check, str]]:
@@ -273,8 +305,19 @@ def _measured_deg(state: VehicleState | None, cap: float) -> float:
     return min(max(math.degrees(state.angle), -cap), cap)
 
 
+def _held(now: float, t: float | None, hold: float) -> bool:
+    """Whether an event at ``t`` still holds its fault at ``now``; one whose time is not
+    finite, or lies ahead of ``now``, holds (fail closed)."""
+    return t is not None and not now - t >= hold
+
+
 def _age(what: str, now: float, t: float | None) -> str:
-    return f"no {what} yet" if t is None else f"{what} {(now - t) * 1e3:.0f} ms old"
+    if t is None:
+        return f"no {what} yet"
+    age = age_s(now, t)
+    if age == math.inf:
+        return f"{what} time {t!r} is not finite or from the future"
+    return f"{what} {age * 1e3:.0f} ms old"
 
 
 def _reasons(failed: list[tuple[Check, str]]) -> str:

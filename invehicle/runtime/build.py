@@ -33,6 +33,7 @@ from ..control.limits import load_safety_config
 from ..control.safety import Safety
 from ..errors import ConfigError
 from ..realtime import RUNTIME_PRIORITY, request_realtime
+from ..timecheck import check_clock_offset
 from ..vehicle.profile import load_profile
 from .pipeline import Runtime
 from .predictor import Predictor, file_sha256, load_predictor
@@ -113,7 +114,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
 
 def _camera_offset(cfg: RuntimeConfig) -> float:
     if cfg.camera_offset_s is not None:
-        return float(cfg.camera_offset_s)
+        return check_clock_offset(cfg.camera_offset_s, "--camera-offset")
     from ..camera.calib import load_camera_calib
 
     return load_camera_calib().camera_to_can_offset_s

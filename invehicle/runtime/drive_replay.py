@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,6 +61,7 @@ class DriveReplayer:
 
     def __init__(self, drive: Drive, bus: can.BusABC, camera: FramePublisher, *,
                  speed: float = 1.0, lead_s: float = 0.5,
+                 refuse: Iterable[tuple[int, bool]] = (),
                  clock: Callable[[], float] = time.time) -> None:
         if not speed > 0:
             raise DataError(f"replay speed must be positive, got {speed!r}")
@@ -76,7 +77,7 @@ class DriveReplayer:
         self.stats = DriveReplayStats()
         self._stop = threading.Event()
         self.player = LogPlayer(lambda: LogReader(drive.can_log), bus=bus, speed=self.speed,
-                                clock=clock)
+                                refuse=refuse, clock=clock)
 
     def stop(self) -> None:
         self._stop.set()

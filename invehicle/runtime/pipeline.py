@@ -31,11 +31,13 @@ import math
 import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 
 import can
 
+from ..bus.reasons import Reason
+from ..bus.txguard import TxGuard
 from ..camera.frame import CameraSource, Frame
 from ..control.commander import Commander, SentCommand
 from ..control.inputs import InputBoard
@@ -53,32 +55,44 @@ __all__ = ["E2EWatch", "Runtime"]
 
 log = logging.getLogger(__name__)
 
+_E2E_REASONS = frozenset({Reason.BAD_CRC, Reason.BAD_COUNTER})
+
 
 class E2EWatch:
-    """The longest run of consecutive E2E failures since the last tick, per tick.
+    """Per tick: the longest run of consecutive E2E failures since the last tick, and the most
+    E2E failures of one message among its last ``window`` frames.
 
     The reader's run counter restarts at the next good frame, so an injector that slips five
     bad frames between two good ones (10 ms apart) would be invisible to a check that only
-    reads the current value at 50 Hz; this keeps the peak between two ticks as well.
+    reads the current value at 50 Hz; this keeps the peak between two ticks as well. And a
+    pattern of four bad frames and one good one, repeated, never makes a run of five: the
+    window count catches it (the safety layer's ``e2e_window_failures``).
     """
 
-    def __init__(self, reader: VehicleReader, messages: frozenset[str]) -> None:
+    def __init__(self, reader: VehicleReader, messages: frozenset[str], window: int = 50) -> None:
         self.reader, self.messages = reader, messages
         self._lock = threading.Lock()
         self._peak = 0
+        self._windows: dict[str, deque[bool]] = {m: deque(maxlen=window) for m in messages}
 
     def on_verdict(self, verdict: object) -> None:
         message = getattr(verdict, "message", None)
-        if message in self.messages and getattr(verdict, "reason", None) is not None:
+        if message not in self.messages:
+            return
+        failed = getattr(verdict, "reason", None) in _E2E_REASONS
+        with self._lock:
+            self._windows[message].append(failed)
+        if getattr(verdict, "reason", None) is not None:
             run = self.reader.e2e_failure_run(message)
             with self._lock:
                 self._peak = max(self._peak, run)
 
-    def take(self, current: dict[str, int]) -> int:
+    def take(self, current: dict[str, int]) -> tuple[int, int]:
         now = max((run for m, run in current.items() if m in self.messages), default=0)
         with self._lock:
             peak, self._peak = max(self._peak, now), now
-        return peak
+            window = max((sum(w) for w in self._windows.values()), default=0)
+        return peak, window
 
 
 class _Mailbox:
@@ -125,10 +139,11 @@ class Runtime:
         self.max_gap_s, self.kernel_filters = max_gap_s, kernel_filters
         self.reader = VehicleReader(profile, clock=clock)
         self.board = InputBoard(self.estimator)
-        self.e2e = E2EWatch(self.reader, profile.watched_messages)
+        self.e2e = E2EWatch(self.reader, profile.watched_messages, safety.config.e2e_window)
         self.latency = LatencyStats()
         self.matcher = CommandMatcher(self._emit_frame, clock=clock)
-        self.commander = Commander(bus, profile, safety, self._inputs,
+        self.tx = TxGuard(bus, profile.command_keys(), "invehicle run")
+        self.commander = Commander(self.tx, profile, safety, self._inputs,
                                    on_bus_error=self.board.note_bus_error,
                                    on_sent=self._on_sent, clock=clock)
         self.counts: Counter = Counter()
@@ -143,10 +158,16 @@ class Runtime:
         self._threads: list[threading.Thread] = []
         self.closers: list[Callable[[], None]] = []  # run at the end of stop (owned buses)
         self._lock = threading.Lock()
+        self.failure: str | None = None  # why the supervisor stopped the run, if it did
+        self._died: dict[str, str] = {}
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> Runtime:
         self.started = self.clock()
+        if self.profile.unprotected:
+            log.warning("vehicle profile %s: %s carry no checksum or counter (declared "
+                        "e2e = \"none\"): their frames are accepted unchecked",
+                        self.profile.name, ", ".join(sorted(self.profile.unprotected)))
         sys.setswitchinterval(0.001)  # a waiting commander gets the GIL within 1 ms, not 5
         self.reader.subscribe_fields(self._on_field)
         self.reader.subscribe(self.e2e.on_verdict)
@@ -209,8 +230,31 @@ class Runtime:
             return {"error": f"{type(exc).__name__}: {exc}"}
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Block until :meth:`request_stop` (True) or ``timeout`` (False)."""
-        return self._stop.wait(timeout)
+        """Block until :meth:`request_stop` (True), ``timeout`` (False), or a worker thread's
+        death (True, with :attr:`failure` set): this loop is the runtime's supervisor."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return False
+            if self._stop.wait(_SUPERVISE_S if left is None else min(_SUPERVISE_S, left)):
+                return True
+            problem = self.supervise()
+            if problem is not None:
+                self.failure = problem
+                log.critical("runtime: %s; stopping (ENABLE=0 goes out last)", problem)
+                self._stop.set()
+                return True
+
+    def supervise(self) -> str | None:
+        """What is wrong with the threads, or None: the commander or a worker has ended."""
+        if not self.commander.alive():
+            return f"the commander thread died ({self.commander.failure or 'no reason'})"
+        for thread in self._threads:
+            if not thread.is_alive() and not self._stop.is_set():
+                why = self._died.get(thread.name, "ended")
+                return f"the {thread.name} thread died ({why})"
+        return None
 
     def request_stop(self) -> None:
         """Ask :meth:`wait` to return (safe from a signal handler)."""
@@ -227,7 +271,7 @@ class Runtime:
         if health.bus_errors > self._bus_errors_seen:
             self._bus_errors_seen = health.bus_errors
             self.board.note_bus_error(now, f"receive: {health.last_bus_error}")
-        self.board.note_e2e(self.e2e.take(health.e2e_failure_runs))
+        self.board.note_e2e(*self.e2e.take(health.e2e_failure_runs))
         inputs = self.board.snapshot(now)
         self._tick_inputs = inputs  # read back by _on_sent, on this same thread
         return inputs
@@ -256,11 +300,13 @@ class Runtime:
 
     def _guarded(self, name: str, body) -> None:
         """A worker thread's body; an exception there is a bug: the thread ends, its input
-        ages, and the safety layer faults on the timeout (counted and logged, not silent)."""
+        ages, the safety layer faults on the timeout, and the supervisor (:meth:`wait`)
+        stops the run with the reason (counted and logged, not silent)."""
         try:
             body()
-        except Exception:
+        except Exception as exc:
             self.counts["thread_died"] += 1
+            self._died[name] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
             log.exception("runtime: the %s thread died (steering will time out)", name)
 
     # -- camera thread -----------------------------------------------------------------------
@@ -367,6 +413,9 @@ class Runtime:
         from .summary import runtime_summary
 
         return runtime_summary(self, final=final)
+
+
+_SUPERVISE_S = 0.05  # how often the main thread looks at the others
 
 
 def _state_columns(row: dict, aligned: AlignedFrame) -> None:

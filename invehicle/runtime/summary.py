@@ -57,7 +57,8 @@ def runtime_summary(rt: Runtime, final: bool = False) -> dict[str, Any]:
     frames = {k: int(v) for k, v in sorted(rt.counts.items())}
     frames.update({k: int(v) for k, v in rt.matcher.counts.items()})
     dropped = int(cam.get("dropped", 0)) + sum(int(sync.get(k, 0)) for k in
-                                               ("late", "duplicate", "out_of_order"))
+                                               ("late", "future", "duplicate",
+                                                "out_of_order"))
     dropped += int(rt.counts.get("model_skipped", 0))
     latency = rt.latency.summary()
     commander = rt.commander.stats()
@@ -76,6 +77,6 @@ def runtime_summary(rt: Runtime, final: bool = False) -> dict[str, Any]:
         "e2e_rejections": int(rejected.get("bad_crc", 0)) + int(rejected.get("bad_counter", 0)),
         "frames": frames, "camera": cam, "sync": sync,
         "reader": health.as_dict(), "estimator": rt.estimator.stats(),
-        "commander": commander,
+        "commander": commander, "tx_refused": rt.tx.refused, "failure": rt.failure,
         "command_jitter_p99_ms": commander.get("lateness", {}).get("p99_ms"),
     }

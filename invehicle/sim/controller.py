@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import can
 
 from ..bus.codec import FrameEncoder
+from ..bus.txguard import TxGuard
 from ..errors import ConfigError
 from ..vehicle.profile import load_profile
 from .driver import pursuit_deg
@@ -60,6 +61,7 @@ class Controller:
         if profile.command is None:
             raise ConfigError("vehicle profile dbw has no [command]")
         self.command = profile.command
+        self.bus = TxGuard(bus, profile.command_keys(), "invehicle sim controller")
         self.encoder = FrameEncoder(profile.codec(), channel="can0")
         self.vehicle = VehicleParams()
         self.road: Road | None = None

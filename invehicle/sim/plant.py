@@ -30,6 +30,7 @@ import json
 import logging
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +38,7 @@ import can
 
 from ..bus.codec import FrameEncoder
 from ..bus.logio import log_writer
+from ..bus.txguard import TxGuard
 from ..camera.calib import CameraCalib
 from ..camera.frame import Frame
 from ..camera.stream import FramePublisher
@@ -69,13 +71,24 @@ class PlantConfig:
 
 
 class Plant:
-    """One real-time run of the world on ``bus``; camera and truth publishers are optional."""
+    """One real-time run of the world on ``bus``; camera and truth publishers are optional.
+
+    ``clock`` stamps the frames the plant sends (Unix-epoch s). :meth:`run` paces the ticks on
+    the wall clock; the lock-step evaluator (:mod:`invehicle.sim.lockstep`) instead calls
+    :meth:`tick` itself with simulated times and hands in a simulated clock, so both loops
+    share one implementation of the kit, the takeover rule and the report.
+    """
 
     def __init__(self, cfg: PlantConfig, bus: can.BusABC, camera: FramePublisher | None = None,
-                 truth: TruthPublisher | None = None) -> None:
+                 truth: TruthPublisher | None = None,
+                 clock: Callable[[], float] = time.time) -> None:
         self.cfg, self.bus, self.camera, self.truth = cfg, bus, camera, truth
+        self.clock = clock
         self.world = World(cfg.seed, cfg.duration_s)
         profile = load_profile("dbw")
+        # the car's own reports, nothing else (a steering command from the plant is a bug)
+        self.bus = TxGuard(bus, [profile.frame_key("SteerReport1"),
+                                 profile.frame_key("VehicleVelocity")], "invehicle sim run")
         self.encoder = FrameEncoder(profile.codec(), channel=cfg.channel)
         self.kit = Kit(profile.codec())
         self.renderer = Renderer(self.world.scene, cfg.calib) if camera is not None else None
@@ -118,13 +131,13 @@ class Plant:
                     next_tick = now
                 elif lag > SIM_DT:
                     self.counts["late_ticks"] += 1
-                self._tick(k, now, runlog)
+                self.tick(k, now, runlog)
                 k += 1
                 next_tick += SIM_DT
         finally:
             if self._writer is not None:
                 self._writer.stop()
-        report = self._report(runlog, time.time())
+        report = self.report(runlog, time.time())
         if self.cfg.report is not None:
             Path(self.cfg.report).write_text(json.dumps(report, indent=2) + "\n")
         return report
@@ -141,7 +154,9 @@ class Plant:
         log.info("plant stalled for %.0f ms: simulated time paused", span * 1e3)
 
     # --- one tick ---------------------------------------------------------------------------
-    def _tick(self, k: int, now: float, runlog: RunLog) -> None:
+    def tick(self, k: int, now: float, runlog: RunLog) -> None:
+        """Tick ``k`` at ``now``: judge the commands that arrived, apply the takeover rule,
+        move the car, score, and send the reports (and the frame, every fifth tick)."""
         self._drain()
         kit, world = self.kit, self.world
         kit.update(now)
@@ -198,7 +213,7 @@ class Plant:
         self.world.take_over(direction=-truth.offset, torque_nm=self.override_torque + 1.2)
 
     def _send(self, name: str, signals: dict) -> None:
-        msg = self.encoder.frame(name, signals, time.time())
+        msg = self.encoder.frame(name, signals, self.clock())
         try:
             self.bus.send(msg)
         except can.CanError as exc:
@@ -224,7 +239,8 @@ class Plant:
                 "engaged": self.kit.engaged, "seed": self.cfg.seed,
                 "duration_s": self.cfg.duration_s, "road": self.world.scene.road.digest()}
 
-    def _report(self, runlog: RunLog, now: float) -> dict:
+    def report(self, runlog: RunLog, now: float) -> dict:
+        """The run's report at ``now``: the scorecard, the kit's and plant's counters."""
         out = runlog.summary(now)
         out.update({
             "seed": self.cfg.seed, "distance_m": round(self.world.vehicle.distance, 2),

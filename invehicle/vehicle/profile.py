@@ -4,12 +4,21 @@ A profile names the DBC, the E2E protection and timing of each message, the thre
 (angle, speed, torque) as sums or means of signals with their units, boolean flags the safety
 layer watches (driver override, kit fault) and the steering command message. Loading checks
 every name against the DBC, so a typo is one line naming the key instead of a silent zero later.
+
+Numbers have physical ranges, and the two that can switch a protection off are tied to the
+DBC: the override threshold must be a torque the torque signal can carry (else the override
+could never trip), and every message that feeds the vehicle state must have a checksum or a
+rolling counter, or be declared unprotected with ``e2e = "none"`` (for the whole profile, or
+in a message's table), so that a forgotten ``[e2e_defaults]`` cannot silently let frames with
+bad CRCs steer. :attr:`VehicleProfile.unprotected` lists those messages; ``invehicle run``
+warns about them at start.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -77,10 +86,20 @@ class VehicleProfile:
     command: CommandSpec | None
     override_torque: float | None
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
+    unprotected: frozenset[str] = frozenset()  # watched messages declared e2e = "none"
 
     def codec(self) -> MessageCodec:
         """A fresh codec for this vehicle (each reader and writer owns one)."""
         return MessageCodec(self.db, self.e2e)
+
+    def frame_key(self, message: str) -> tuple[int, bool]:
+        """(arbitration ID, is_extended) of ``message``: what a TX allow-list holds."""
+        msg = self.db.get_message_by_name(message)
+        return msg.frame_id, bool(msg.is_extended_frame)
+
+    def command_keys(self) -> list[tuple[int, bool]]:
+        """The frame the runtime transmits (the command message), or none."""
+        return [] if self.command is None else [self.frame_key(self.command.message)]
 
     @property
     def watched_messages(self) -> frozenset[str]:
@@ -112,10 +131,13 @@ def load_profile(name_or_path: str | Path) -> VehicleProfile:
     return _Builder(path, raw).build()
 
 
-_TOP_KEYS = ("name", "description", "dbc", "dbc_strict", "channels", "e2e_defaults",
+_TOP_KEYS = ("name", "description", "dbc", "dbc_strict", "channels", "e2e", "e2e_defaults",
              "messages", "fields", "flags", "command", "override")
 _E2E_KEYS = ("checksum", "checksum_signal", "counter_signal", "counter_policy")
-_MESSAGE_KEYS = (*_E2E_KEYS, "period_ms", "timeout_ms")
+_MESSAGE_KEYS = (*_E2E_KEYS, "period_ms", "timeout_ms", "e2e")
+# (low, high) in the file's unit: CAN periods of 1 ms to 10 s, timeouts up to a minute.
+_TIMING_RANGES = {"period_ms": (1.0, 10_000.0), "timeout_ms": (1.0, 60_000.0)}
+_MAX_OVERRIDE_NM = 20.0  # a driver holding the wheel applies 1-5 Nm; beyond 20 nobody does
 _FIELD_KEYS = ("message", "signals", "combine", "unit", "invalid")
 _FLAG_KEYS = ("message", "signal")
 _COMMAND_KEYS = ("message", "kind", "value_signal", "unit", "enable_signal", "fixed")
@@ -174,17 +196,55 @@ class _Builder:
         except DbcError as exc:
             raise ConfigError(f"{self.path}: dbc: {exc}") from exc
         e2e = self._e2e(db)
+        fields = self._fields(db)
         profile = VehicleProfile(
             name=name, description=self.get(raw, "description", str, "", ""), path=self.path,
             dbc_path=dbc_path, db=db, channels=self._channels(), e2e=e2e,
-            fields=self._fields(db), flags=self._flags(db), command=self._command(db),
-            override_torque=self._override(), raw=raw,
+            fields=fields, flags=self._flags(db), command=self._command(db),
+            override_torque=self._override(db, fields["torque"]), raw=raw,
         )
         try:
-            profile.codec()
+            codec = profile.codec()
         except ConfigError as exc:
             raise ConfigError(f"{self.path}: {exc}") from exc
+        profile = replace(profile, unprotected=self._unprotected(profile))
+        if profile.command is not None:
+            self._check_command_encodes(codec, profile.command)
         return profile
+
+    def _unprotected(self, profile: VehicleProfile) -> frozenset[str]:
+        """Watched messages with neither checksum nor counter; each must be declared."""
+        everything = self.get(self.raw, "e2e", str, "", None)
+        if everything not in (None, "none"):
+            raise self.fail("e2e", f"the only value is \"none\", got {everything!r}")
+        messages = self.get(self.raw, "messages", dict, "", {})
+        for name, table in messages.items():
+            if table.get("e2e", "none") != "none":
+                raise self.fail(f"messages.{name}.e2e",
+                                f"the only value is \"none\", got {table['e2e']!r}")
+        out = set()
+        for name in sorted(profile.watched_messages):
+            config = profile.e2e[name]
+            if config.checksum is not None or config.counter_signal is not None:
+                continue
+            declared = messages.get(name, {}).get("e2e")
+            if everything is None and declared is None:
+                raise self.fail(f"messages.{name}",
+                                "feeds the vehicle state but has no checksum and no counter; "
+                                "add [e2e_defaults] or the message's own checksum/counter "
+                                "keys, or declare it e2e = \"none\" (frames are then "
+                                "accepted unchecked)")
+            out.add(name)
+        return frozenset(out)
+
+    def _check_command_encodes(self, codec: MessageCodec, command: CommandSpec) -> None:
+        """The fixed fields, at ENABLE=0 and a zero angle, must be a frame the DBC can hold."""
+        values = {**command.fixed, command.value_signal: 0.0, command.enable_signal: 0}
+        try:
+            codec.encode(command.message, values)
+        except Exception as exc:  # cantools raises EncodeError, ValueError, KeyError, ...
+            raise self.fail("command.fixed", f"{command.message} cannot be encoded with these "
+                                             f"values: {' '.join(str(exc).split())}") from None
 
     def _channels(self) -> tuple[str, ...] | None:
         channels = self.get(self.raw, "channels", list, "", None)
@@ -235,10 +295,13 @@ class _Builder:
         policy = table.get("counter_policy")
         if policy is not None and policy not in POLICIES:
             raise self.fail(where + "counter_policy", f"must be one of {', '.join(POLICIES)}")
-        for key in ("period_ms", "timeout_ms"):
+        for key, (low, high) in _TIMING_RANGES.items():
             value = self.get(table, key, _NUMBER, where, None)
-            if value is not None and not value > 0:
-                raise self.fail(where + key, f"must be positive, got {value!r}")
+            if value is not None and not low <= value <= high:
+                raise self.fail(where + key, f"must be {low:g}..{high:g} ms, got {value!r}")
+        period, timeout = table.get("period_ms"), table.get("timeout_ms")
+        if period is not None and timeout is not None and timeout < period:
+            raise self.fail(where + "timeout_ms", f"{timeout!r} is shorter than the period")
 
     def _e2e_one(self, message, defaults: dict, table: dict | None) -> E2EConfig:
         """Defaults apply where the message carries the named signals; its own table must."""
@@ -342,17 +405,49 @@ class _Builder:
         fixed = self.get(table, "fixed", dict, where, {})
         for sig, value in fixed.items():
             self._signal(message, sig, where + f"fixed.{sig}")
-            if not isinstance(value, _NUMBER) or isinstance(value, bool):
-                raise self.fail(where + f"fixed.{sig}", f"expected a number, got {value!r}")
+            if (not isinstance(value, _NUMBER) or isinstance(value, bool)
+                    or not math.isfinite(value)):
+                raise self.fail(where + f"fixed.{sig}", f"expected a finite number, got {value!r}")
+            if sig in (value_signal, enable):
+                raise self.fail(where + f"fixed.{sig}", "the runtime sets this signal itself")
         return CommandSpec(message.name, kind, value_signal, unit, to_si_factor(unit), enable,
                            dict(fixed))
 
-    def _override(self) -> float | None:
+    def _override(self, db: Database, torque: FieldRule) -> float | None:
+        """The driver-torque threshold, in the torque field's unit; it must be one the torque
+        signal can report (and, in Nm, one a human applies), or the override never trips."""
         table = self.table(self.raw, "override", "", _OVERRIDE_KEYS) or {}
+        key = "override.driver_torque_nm"
         value = self.get(table, "driver_torque_nm", _NUMBER, "override.", None)
-        if value is not None and not value > 0:
-            raise self.fail("override.driver_torque_nm", f"must be positive, got {value!r}")
-        return None if value is None else float(value)
+        if value is None:
+            return None
+        if not math.isfinite(value) or not value > 0:
+            raise self.fail(key, f"must be a positive number, got {value!r}")
+        if torque.unit == "Nm" and value > _MAX_OVERRIDE_NM:
+            raise self.fail(key, f"{value!r} Nm is more than a driver applies "
+                                 f"(at most {_MAX_OVERRIDE_NM:g})")
+        reach = self._torque_reach(db, torque)
+        if reach is not None and value >= reach:
+            raise self.fail(key, f"{value!r} is beyond what {torque.message}.{torque.signals[0]} "
+                                 f"can report ({reach:g} in {torque.unit}): the override could "
+                                 f"never trip")
+        return float(value)
+
+    @staticmethod
+    def _torque_reach(db: Database, torque: FieldRule) -> float | None:
+        """The largest |torque| the field's signals can carry, in the profile's unit."""
+        message = db.get_message_by_name(torque.message)
+        total = 0.0
+        for name in torque.signals:
+            sig = next(s for s in message.signals if s.name == name)
+            if sig.minimum is not None and sig.maximum is not None:
+                ends = (sig.minimum, sig.maximum)
+            else:
+                raw = (-(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1) if sig.is_signed \
+                    else (0, (1 << sig.length) - 1)
+                ends = tuple(sig.offset + sig.scale * r for r in raw)
+            total += max(abs(e) for e in ends)
+        return total / len(torque.signals) if torque.combine == "mean" else total
 
 
 _KIND_TEXT = {"dict": "a table", "list": "a list", "str": "a string", "bool": "true or false",

@@ -124,6 +124,29 @@ MISTAKES = [
      "override.driver_torque_nm"),
     ("override not positive", _set("override.driver_torque_nm", -1.0),
      "override.driver_torque_nm"),
+    # numbers that load as numbers but would switch a protection off
+    ("override beyond any driver", _set("override.driver_torque_nm", 1e300),
+     "override.driver_torque_nm"),
+    ("override nan", _set("override.driver_torque_nm", math.nan), "override.driver_torque_nm"),
+    ("override inf", _set("override.driver_torque_nm", math.inf), "override.driver_torque_nm"),
+    ("period tiny", _set("messages.SteerReport1.period_ms", 1e-9),
+     "messages.SteerReport1.period_ms"),
+    ("timeout inf", _set("messages.SteerReport1.timeout_ms", math.inf),
+     "messages.SteerReport1.timeout_ms"),
+    ("timeout huge", _set("messages.SteerReport1.timeout_ms", 1e300),
+     "messages.SteerReport1.timeout_ms"),
+    ("timeout shorter than the period", _set("messages.SteerReport1.timeout_ms", 5),
+     "messages.SteerReport1.timeout_ms"),
+    ("no e2e_defaults: state messages unprotected", _delete("e2e_defaults"),
+     "messages.SteerReport1"),
+    ("e2e neither none nor absent", _set("e2e", "off"), "e2e"),
+    ("message e2e neither none nor absent", _set("messages.SteerReport1.e2e", "off"),
+     "messages.SteerReport1.e2e"),
+    ("command fixed nan", _set("command.fixed.CLEAR", math.nan), "command.fixed.CLEAR"),
+    ("command fixed out of the DBC's range", _set("command.fixed.CMD_TYPE", 99999),
+     "command.fixed"),
+    ("command fixed sets the enable signal", _set("command.fixed.ENABLE", 1),
+     "command.fixed.ENABLE"),
 ]
 
 
@@ -151,6 +174,19 @@ def test_invalid_toml_names_the_file_and_line(tmp_path):
 def test_unknown_profile_lists_the_known_ones():
     with pytest.raises(ConfigError, match=r"'lincoln' not found \(known: .*dbw.*toyota_rav4"):
         load_profile("lincoln")
+
+
+def test_unprotected_state_messages_must_be_declared(tmp_path):
+    raw = copy.deepcopy(DBW_RAW)
+    del raw["e2e_defaults"]
+    raw["e2e"] = "none"  # the whole profile, explicitly
+    raw["command"]["fixed"].update(RC=0, CRC=0)  # nothing fills them now
+    path = tmp_path / "open.toml"
+    path.write_text(tomli_w.dumps(raw))
+    profile = load_profile(path)
+    assert profile.unprotected == {"SteerReport1", "VehicleVelocity"}
+    assert load_profile("dbw").unprotected == frozenset()
+    assert load_profile("toyota_rav4").unprotected == {"STEER_ANGLE_SENSOR", "WHEEL_SPEEDS"}
 
 
 def test_unchanged_copy_loads(tmp_path):

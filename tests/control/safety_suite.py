@@ -46,6 +46,8 @@ class SafetySuite:
     CAMERA_TIMEOUT_S: float
     PREDICTION_TIMEOUT_S: float
     E2E_FAILURES: int
+    E2E_WINDOW: int
+    E2E_WINDOW_FAILURES: int
     BUS_ERROR_HOLD_S: float
     RECOVER_HOLD_S: float
     SPEEDS = (0.0, 1.0, 4.0, 8.0, 15.0, 25.0, 40.0)  # m/s
@@ -101,11 +103,12 @@ class SafetySuite:
             self.MAX_ANGLE_DEG, self.MAX_RATE_DEG_S, self.MAX_LATERAL_ACCEL,
             self.MODEL_OUTPUT_MAX_DEG, self.WHEELBASE_M, self.STEERING_RATIO)
         assert (cfg.command_period_s, cfg.state_timeout_s, cfg.camera_timeout_s,
-                cfg.prediction_timeout_s, cfg.e2e_failure_limit, cfg.bus_error_hold_s,
+                cfg.prediction_timeout_s, cfg.e2e_failure_limit, cfg.e2e_window,
+                cfg.e2e_window_failures, cfg.bus_error_hold_s,
                 cfg.recover_hold_s) == pytest.approx((
                     self.PERIOD_S, self.STATE_TIMEOUT_S, self.CAMERA_TIMEOUT_S,
-                    self.PREDICTION_TIMEOUT_S, self.E2E_FAILURES, self.BUS_ERROR_HOLD_S,
-                    self.RECOVER_HOLD_S))
+                    self.PREDICTION_TIMEOUT_S, self.E2E_FAILURES, self.E2E_WINDOW,
+                    self.E2E_WINDOW_FAILURES, self.BUS_ERROR_HOLD_S, self.RECOVER_HOLD_S))
         assert load_profile(self.PROFILE).override_torque == self.OVERRIDE_TORQUE
         assert cfg.auto_engage is False  # a real car never engages by itself
 
@@ -225,7 +228,17 @@ class SafetySuite:
         "override_flag": (Check.DRIVER_OVERRIDE, EngageState.DISENGAGED, "flag"),
         "kit_fault": (Check.KIT_FAULT, EngageState.FAULT, "kit"),
         "e2e": (Check.E2E_FAILURES, EngageState.FAULT, "e2e"),
+        "e2e_window": (Check.E2E_FAILURES, EngageState.FAULT, "e2e_window"),
         "bus_error": (Check.BUS_ERROR, EngageState.FAULT, "bus"),
+        # times that are not finite or lie in the future are infinitely old: fail closed
+        "camera_nan": (Check.CAMERA_TIMEOUT, EngageState.FAULT, "frame_nan"),
+        "camera_future": (Check.CAMERA_TIMEOUT, EngageState.FAULT, "frame_future"),
+        "prediction_nan": (Check.PREDICTION_TIMEOUT, EngageState.FAULT, "prediction_nan"),
+        "prediction_future": (Check.PREDICTION_TIMEOUT, EngageState.FAULT, "prediction_future"),
+        "state_future": (Check.STATE_STALE, EngageState.FAULT, "state_future"),
+        "state_age_nan": (Check.STATE_STALE, EngageState.FAULT, "state_age_nan"),
+        "bus_error_nan": (Check.BUS_ERROR, EngageState.FAULT, "bus_nan"),
+        "bus_error_future": (Check.BUS_ERROR, EngageState.FAULT, "bus_future"),
     }
 
     def bad(self, how: str, now: float, onset: float) -> SafetyInputs:
@@ -242,7 +255,15 @@ class SafetySuite:
             return replace(good, frame_t=onset)
         if how == "prediction":
             return replace(good, prediction_t=onset)
+        future = now + 3600.0
         return replace(good, **{
+            "frame_nan": {"frame_t": math.nan}, "frame_future": {"frame_t": future},
+            "prediction_nan": {"prediction_t": math.nan},
+            "prediction_future": {"prediction_t": future},
+            "state_future": {"state": self.vstate(now, age=-3600.0)},
+            "state_age_nan": {"state": self.vstate(now, age=math.nan)},
+            "bus_nan": {"bus_error_t": math.nan}, "bus_future": {"bus_error_t": future},
+            "e2e_window": {"e2e_window_failures": self.E2E_WINDOW_FAILURES},
             "nan": {"prediction_angle": math.nan}, "inf": {"prediction_angle": -math.inf},
             "range": {"prediction_angle": math.radians(self.MODEL_OUTPUT_MAX_DEG * 1.001)},
             "torque": {"driver_torque": self.OVERRIDE_TORQUE * 1.001},
@@ -305,12 +326,67 @@ class SafetySuite:
         at_limits = replace(self.good(t, self.MODEL_OUTPUT_MAX_DEG),
                             driver_torque=-self.OVERRIDE_TORQUE,
                             e2e_failure_run=self.E2E_FAILURES - 1,
+                            e2e_window_failures=self.E2E_WINDOW_FAILURES - 1,
                             frame_t=t - self.CAMERA_TIMEOUT_S + 1e-6,  # float margin at 1.7e9 s
                             prediction_t=t - self.PREDICTION_TIMEOUT_S + 1e-6,
                             state=self.vstate(t, age=self.STATE_TIMEOUT_S),
                             bus_error_t=t - self.BUS_ERROR_HOLD_S - 1e-6)
         cmd = safety.step(t, at_limits)
         assert cmd.enable and cmd.failed == ()
+
+    def test_small_clock_skew_is_not_a_fault(self) -> None:
+        """Inputs a few ms ahead of now (camera and CAN clocks agree to that) count as fresh."""
+        safety = self.safety()
+        t = self.engaged(safety)
+        ahead = replace(self.good(t, 3.0), frame_t=t + 0.01, prediction_t=t + 0.01,
+                        state=self.vstate(t, age=-0.01))
+        cmd = safety.step(t, ahead)
+        assert cmd.enable and cmd.failed == ()
+
+    def test_cap_drops_while_engaged_ramp_within_the_rate_limit(self) -> None:
+        """The speed (and so the lateral-acceleration cap) changes under an engaged command:
+        every step moves at most one rate step, towards the new cap, and reaches it."""
+        step = self.MAX_RATE_DEG_S * self.PERIOD_S
+        start_speed = 1.0
+        for angle in (self.MAX_ANGLE_DEG, 0.5 * self.MAX_ANGLE_DEG, -self.MAX_ANGLE_DEG):
+            for new_speed in self.SPEEDS[2:] + (60.0,):
+                safety = self.safety()
+                t = self.engaged(safety, speed=start_speed, wheel_deg=angle)
+                previous = safety.step(t, self.good(t, angle, start_speed, angle)).angle_deg
+                assert previous == pytest.approx(angle)
+                cap = self.expected_cap(new_speed)
+                for _ in range(int(2 * self.MAX_ANGLE_DEG / step) + 3):
+                    t += self.PERIOD_S
+                    cmd = safety.step(t, self.good(t, angle, new_speed, previous))
+                    assert cmd.enable, (angle, new_speed)
+                    assert abs(cmd.angle_deg - previous) <= step + 1e-4, (angle, new_speed)
+                    over = abs(cmd.angle_deg) - cap
+                    assert over <= max(abs(previous) - cap - step, 0.0) + 1e-4  # shrinks
+                    previous = cmd.angle_deg
+                assert previous == pytest.approx(math.copysign(min(abs(angle), cap), angle),
+                                                 abs=1e-4)
+
+    def test_a_commander_fault_faults_at_once_and_holds(self) -> None:
+        safety = self.safety()
+        t = self.engaged(safety)
+        safety.fault(t, "encode failed: ValueError")
+        assert safety.state is EngageState.FAULT
+        assert safety.transitions_copy()[-1].reason == "commander_error: encode failed: ValueError"
+        cmd = safety.step(t, self.good(t, 3.0))
+        assert not cmd.enable and Check.COMMANDER_ERROR.value in cmd.failed
+        safety.fault(t + self.PERIOD_S, "again")  # already in FAULT: no second transition
+        assert [tr.to_state for tr in safety.transitions_copy()].count(EngageState.FAULT) == 1
+        t += self.PERIOD_S
+        held_until = t + self.BUS_ERROR_HOLD_S
+        while t < held_until - 1e-6:
+            assert not safety.step(t, self.good(t, 3.0)).enable
+            t += self.PERIOD_S
+        while safety.state is not EngageState.READY:  # then it recovers like any fault
+            safety.step(t, self.good(t, 3.0))
+            t += self.PERIOD_S
+        safety.shutdown(t)
+        safety.fault(t, "after shutdown")  # no transition once shut down
+        assert safety.state is EngageState.DISENGAGED
 
     def test_several_faults_are_all_reported(self) -> None:
         safety = self.safety()

@@ -213,7 +213,7 @@ def test_a_stall_skips_periods_instead_of_bursting(buses) -> None:
     assert commander.counts["reanchored"] >= 1 and on_grid(records, commander.period) >= 0.9
 
 
-def test_tick_errors_send_nothing_and_torque_profiles_are_refused(buses) -> None:
+def test_tick_errors_send_enable_0_and_fault_and_torque_profiles_are_refused(buses) -> None:
     tx, rx = buses
     safety, estimator, board, commander = rig(tx)
 
@@ -222,7 +222,12 @@ def test_tick_errors_send_nothing_and_torque_profiles_are_refused(buses) -> None
 
     commander.inputs = broken
     assert commander.tick() is None
-    assert commander.counts["tick_errors"] == 1 and drain(rx) == []
+    assert commander.counts["tick_errors"] == 1
+    (fail_safe,) = drain(rx)  # the failed tick still put ENABLE=0 on the bus
+    assert DBW.codec().spec("SteerCmd").message.decode(bytes(fail_safe.data))["ENABLE"] == 0
+    assert safety.state is EngageState.FAULT
+    assert "commander_error: tick failed: ValueError: upstream bug" in (
+        safety.transitions_copy()[-1].reason)
     commander.stop()  # still sends the final enable=0
     (last,) = drain(rx)
     assert commander.records[-1].command.enable is False and bytes(last.data)

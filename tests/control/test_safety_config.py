@@ -22,16 +22,30 @@ def variant(tmp_path: Path, old: str, new: str) -> Path:
 
 
 @pytest.mark.parametrize(("old", "new", "message"), [
-    ("max_angle_deg = 450.0", "max_angle_deg = -1.0", r"limits.max_angle_deg: expected a positive"),
-    ("max_angle_deg = 450.0", "max_angle_deg = true", "expected a positive number, got True"),
+    ("max_angle_deg = 450.0", "max_angle_deg = -1.0",
+     r"limits.max_angle_deg: expected a number 1..540, got -1.0"),
+    ("max_angle_deg = 450.0", "max_angle_deg = true", "expected a number 1..540, got True"),
+    # upper bounds: values that load as numbers but switch a protection off
+    ("max_angle_deg = 450.0", "max_angle_deg = 5000.0", "limits.max_angle_deg: .* got 5000.0"),
+    ("max_angle_deg = 450.0", "max_angle_deg = 1e300", "limits.max_angle_deg: .* got 1e.300"),
+    ("steering_ratio = 14.8", "steering_ratio = 100", "vehicle.steering_ratio: .*8..30, got 100"),
+    ("state_ms = 100", "state_ms = inf", "timeouts.state_ms: .* got inf"),
+    ("camera_ms = 150", "camera_ms = 1e300", "timeouts.camera_ms: .*20..1000"),
+    ("prediction_ms = 150", "prediction_ms = 1e-9", "timeouts.prediction_ms"),
+    ("period_ms = 20", "period_ms = 1e-9", "command.period_ms: .*5..50"),
+    ("period_ms = 20", "period_ms = 1e9", "command.period_ms: .*5..50"),
+    ("e2e_failures = 5", "e2e_failures = 1000000000", "faults.e2e_failures: .*1..100"),
+    ("e2e_window_failures = 10", "e2e_window_failures = 60",
+     "e2e_window_failures must be <= faults.e2e_window"),
+    ("bus_error_hold_ms = 500", "bus_error_hold_ms = inf", "faults.bus_error_hold_ms"),
     ("max_angle_deg = 450.0", "max_angle_deg = nan", "got nan"),
     ("max_angle_deg = 450.0", "max_angle_deg = '450'", "got '450'"),
     ("max_angle_deg = 450.0", "", "limits.max_angle_deg: missing"),
     ("max_angle_deg = 450.0", "max_angle_deg = 450.0\nmax_torque = 3", "limits.max_torque: unknown"),
     ("[vehicle]", "[wheels]", "wheels: unknown table"),
     ("e2e_failures = 5", "e2e_failures = 2.5", "faults.e2e_failures: expected a whole number"),
-    ("e2e_failures = 5", "e2e_failures = true", "expected a whole number >= 1, got True"),
-    ("e2e_failures = 5", "e2e_failures = 0", "expected a whole number >= 1, got 0"),
+    ("e2e_failures = 5", "e2e_failures = true", "expected a whole number 1..100, got True"),
+    ("e2e_failures = 5", "e2e_failures = 0", "expected a whole number 1..100, got 0"),
     ("auto_engage = false", "auto_engage = 1", "command.auto_engage: expected true or false"),
     ("model_output_max_deg = 500.0", "model_output_max_deg = 400.0",
      "model_output_max_deg must be >= max_angle_deg"),
@@ -63,6 +77,8 @@ def test_units_and_overrides() -> None:
         load_safety_config(speed=3)
     with pytest.raises(ConfigError, match="override auto_engage: expected true or false"):
         load_safety_config(auto_engage="yes")
+    with pytest.raises(ConfigError, match="override command_period_s: .*5..50"):
+        load_safety_config(command_period_s=1e-9)  # checked in the file's unit (ms)
 
 
 def test_bicycle_model_numbers() -> None:

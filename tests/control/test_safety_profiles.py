@@ -25,6 +25,8 @@ class TestDbwSafety(SafetySuite):
     CAMERA_TIMEOUT_S = 0.150
     PREDICTION_TIMEOUT_S = 0.150
     E2E_FAILURES = 5
+    E2E_WINDOW = 50
+    E2E_WINDOW_FAILURES = 10
     BUS_ERROR_HOLD_S = 0.5
     RECOVER_HOLD_S = 0.5
 
@@ -47,6 +49,8 @@ class TestDbwTightSafety(SafetySuite):
     CAMERA_TIMEOUT_S = 0.200
     PREDICTION_TIMEOUT_S = 0.120
     E2E_FAILURES = 3
+    E2E_WINDOW = 20
+    E2E_WINDOW_FAILURES = 6
     BUS_ERROR_HOLD_S = 0.25
     RECOVER_HOLD_S = 0.3
 

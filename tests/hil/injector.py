@@ -6,6 +6,8 @@
   new payload), six copies with the payload changed and the CRC left as it was;
 * ``replay_rc``: after every genuine SteerReport1, the same frame six more times: a valid CRC
   but a repeated rolling counter (a replay);
+* ``four_bad``: after every genuine SteerReport1, four CRC-corrupted copies: four bad, one
+  good, repeated, which never makes the five consecutive failures of the run limit;
 * ``flood``: frames of IDs 0x300-0x37F (not in dbc/dbw.dbc) at 7,407 - 150 frames/s in 1 ms
   batches at absolute deadlines, so that with the plant's 150 frames/s the bus carries
   7,407 frames/s, 100% of a 1 Mbit/s bus.
@@ -61,11 +63,12 @@ def burst(bus: can.BusABC, mode: str, seconds: float) -> dict:
             continue  # our own copies coming back, or someone else's broken frame
         last = data
         stats["genuine"] += 1
-        bad = bytes([data[0] ^ 0x5A]) + data[1:] if mode == "bad_crc" else data
-        for _ in range(BURST):
+        bad = bytes([data[0] ^ 0x5A]) + data[1:] if mode in ("bad_crc", "four_bad") else data
+        copies = 4 if mode == "four_bad" else BURST
+        for _ in range(copies):
             bus.send(can.Message(arbitration_id=msg.arbitration_id, data=bad,
                                  is_extended_id=False))
-        stats["injected"] += BURST
+        stats["injected"] += copies
         now = time.time()
         stats["first"] = stats["first"] or now
         stats["last"] = now

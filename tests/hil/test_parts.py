@@ -67,7 +67,7 @@ def test_e2e_peak_between_two_ticks_is_seen_although_a_good_frame_reset_the_run(
         reader.on_message_received(msg)
 
     feed(encoder.frame("SteerReport1", REPORT, t))
-    assert watch.take(reader.health().e2e_failure_runs) == 0
+    assert watch.take(reader.health().e2e_failure_runs) == (0, 0)
     good = encoder.frame("SteerReport1", REPORT, t + 0.01)
     bad = bytes([good.data[0] ^ 0x5A]) + bytes(good.data[1:])
     for k in range(6):
@@ -75,8 +75,29 @@ def test_e2e_peak_between_two_ticks_is_seen_although_a_good_frame_reset_the_run(
                          data=bad, is_extended_id=False))
     feed(good)  # the run is back to 0 before the tick reads it
     assert reader.health().e2e_failure_runs == {}
-    assert watch.take(reader.health().e2e_failure_runs) == 6
-    assert watch.take(reader.health().e2e_failure_runs) == 0  # once per episode
+    assert watch.take(reader.health().e2e_failure_runs) == (6, 6)
+    # the run peak is reported once per episode; the window still holds the six failures
+    assert watch.take(reader.health().e2e_failure_runs) == (0, 6)
+
+
+def test_e2e_window_counts_four_bad_one_good_which_never_makes_a_run_of_five():
+    reader = VehicleReader(PROFILE, clock=time.time)
+    watch = E2EWatch(reader, PROFILE.watched_messages, window=50)
+    reader.subscribe(watch.on_verdict)
+    encoder = FrameEncoder(PROFILE.codec())
+    t = time.time()
+    peaks = []
+    for k in range(20):  # 100 frames: 4 bad, 1 good, repeated
+        for j in range(5):
+            good = encoder.frame("SteerReport1", REPORT, t + (5 * k + j) * 1e-3)
+            if j < 4:
+                good = can.Message(timestamp=good.timestamp, arbitration_id=good.arbitration_id,
+                                   data=bytes([good.data[0] ^ 0x5A]) + bytes(good.data[1:]),
+                                   is_extended_id=False)
+            reader.on_message_received(good)
+        peaks.append(watch.take(reader.health().e2e_failure_runs))
+    assert max(run for run, _ in peaks) == 4  # the consecutive limit (5) is never reached
+    assert peaks[-1][1] == 40  # 40 of the last 50 frames failed: the window trips
 
 
 def test_run_folder_files_read_back_and_survive_a_torn_line(tmp_path):
@@ -121,7 +142,8 @@ def test_a_worker_thread_that_raises_is_counted_and_logged(caplog):
     def broken() -> None:
         raise ZeroDivisionError("a bug")
 
-    fake = SimpleNamespace(counts=Counter())
+    fake = SimpleNamespace(counts=Counter(), _died={})
     Runtime._guarded(fake, "model", broken)
     assert fake.counts["thread_died"] == 1
+    assert fake._died == {"model": "ZeroDivisionError: a bug"}  # what the supervisor reports
     assert "the model thread died" in caplog.text and "ZeroDivisionError" in caplog.text
