@@ -7,6 +7,11 @@ python-can's reader through a line-counting file, and when a line cannot be pars
 the line number and resumes python-can's reader on the rest of the file (hand-written: no
 library offers tolerant, line-numbered reading). Lines python-can parses "successfully" into
 nonsense (odd hex digits, a 12-bit standard ID, 9 data bytes) are caught by a shape check.
+
+Reading never raises on bad content (a stream of problems is the reader's output), but a file
+with no readable frame at all is no CAN log: binary garbage named ``.log`` or ``.asc`` gives
+nothing but problems. Commands call :meth:`LogReader.require_frames` after reading, so that such
+a file is an error rather than "accepted 0 frames".
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from can.io.player import MESSAGE_READERS
 from ..errors import LogFormatError
 
 __all__ = ["LogProblem", "LogReader", "log_writer", "log_suffix", "check_writable",
-           "WRITE_SUFFIXES", "READ_SUFFIXES"]
+           "no_frames_error", "WRITE_SUFFIXES", "READ_SUFFIXES"]
 
 READ_SUFFIXES = tuple(sorted(MESSAGE_READERS))
 WRITE_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv")
@@ -88,6 +93,7 @@ class LogReader:
     problems: list[LogProblem] = field(default_factory=list)
     problem_count: int = 0
     max_kept_problems: int = 1000
+    frames: int = 0  # messages handed out so far (over every iteration)
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -99,10 +105,14 @@ class LogReader:
                                  f"(known: {', '.join(READ_SUFFIXES)}, and .gz of them)")
 
     def __iter__(self) -> Iterator[can.Message]:
-        if self.suffix == ".log":
-            yield from self._candump()
-        else:
-            yield from self._generic()
+        for msg in self._candump() if self.suffix == ".log" else self._generic():
+            self.frames += 1
+            yield msg
+
+    def require_frames(self) -> None:
+        """Raise LogFormatError if reading gave no frame at all (garbage, or an empty file)."""
+        if not self.frames:
+            raise no_frames_error(self.path, self.problem_count, self.problems)
 
     def _problem(self, line: int | None, problem: str, text: str = "") -> None:
         self.problem_count += 1
@@ -223,6 +233,18 @@ def _plausible(msg: can.Message) -> bool:
     if msg.is_fd:
         return n in _FD_LENGTHS
     return n <= 8 and (msg.is_remote_frame or n == msg.dlc)
+
+
+def no_frames_error(path: str | Path, problem_count: int,
+                    problems: list[LogProblem]) -> LogFormatError:
+    """The error for a log that gave no frame: what was wrong with it, on one line."""
+    if not problem_count:
+        return LogFormatError(f"{path}: holds no CAN frames")
+    first = problems[0] if problems else None
+    where = "" if first is None else \
+        f"; first: {f'line {first.line}: ' if first.line is not None else ''}{first.problem[:100]!r}"
+    return LogFormatError(f"{path}: no readable CAN frame ({problem_count} unreadable line(s) "
+                          f"or record(s){where})")
 
 
 def log_suffix(path: str | Path) -> str:

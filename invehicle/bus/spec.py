@@ -20,9 +20,13 @@ so for that interface we ask for :data:`UDP_DEFAULT_RCVBUF` unless told otherwis
 
 from __future__ import annotations
 
+import ast
 import errno
+import importlib
+import inspect
 import logging
 import socket
+import textwrap
 import uuid
 from dataclasses import dataclass, field
 
@@ -32,7 +36,8 @@ from ..errors import BusError, ConfigError
 from .udp_local import HostLocalUdpMulticastBus, check_udp_options
 
 __all__ = ["DEFAULT_BUS", "BusSpec", "parse_bus_spec", "open_bus", "VCAN_HOWTO", "private_udp_spec",
-           "UDP_DEFAULT_RCVBUF", "set_receive_buffer", "receive_buffer_size"]
+           "UDP_DEFAULT_RCVBUF", "set_receive_buffer", "receive_buffer_size",
+           "check_bus_options"]
 
 log = logging.getLogger(__name__)
 
@@ -121,6 +126,7 @@ def open_bus(spec: str | BusSpec | None = DEFAULT_BUS, **kwargs: object) -> can.
             rcvbuf = UDP_DEFAULT_RCVBUF
     elif "iface" in options:
         raise BusError(f"{parsed}: iface= applies to udp_multicast only")
+    check_bus_options(BusSpec(interface, channel, options, parsed.context))
     try:
         if interface == "udp_multicast":
             bus: can.BusABC = HostLocalUdpMulticastBus(str(channel), **options)
@@ -137,6 +143,120 @@ def open_bus(spec: str | BusSpec | None = DEFAULT_BUS, **kwargs: object) -> can.
             bus.shutdown()
             raise BusError(f"{parsed}: {exc}") from exc
     return bus
+
+
+def check_bus_options(spec: BusSpec) -> None:
+    """Refuse spec options that python-can's interface class does not take.
+
+    python-can passes every keyword down to ``BusABC.__init__``, which ignores what it does
+    not know, so ``socketcan:vcan0,bogus_kw=1`` or ``virtual:x,fd=maybe`` would open a bus
+    that silently lacks what was asked. The valid names are read from the interface class
+    (its ``__init__`` parameters, and the ``kwargs.get("name")`` keys its code reads); where
+    its code uses the keywords in a way that cannot be read off (passes them on to another
+    function), nothing is refused. ``udp_multicast`` options are checked by udp_local, and a
+    ``config`` spec is python-can's own business. A ConfigError lists the valid options.
+    """
+    if spec.interface in (None, "udp_multicast"):
+        return
+    valid = _interface_options(spec.interface)
+    if valid is None:
+        return
+    for key, value in spec.options.items():
+        if key in _LOCAL_OPTIONS:
+            continue
+        if key not in valid:
+            names = ", ".join(sorted(k for k in valid if not k.startswith("_"))) or "none"
+            raise ConfigError(f"bus spec {spec}: python-can's {spec.interface} interface has no "
+                              f"option {key!r} (it takes: {names})")
+        kind = valid[key]
+        if kind is bool and not (isinstance(value, bool) or value in (0, 1)):
+            raise ConfigError(f"bus spec {spec}: {key} must be true or false, got {value!r}")
+        if kind in (int, float) and (isinstance(value, bool) or not isinstance(
+                value, (int,) if kind is int else (int, float))):
+            raise ConfigError(f"bus spec {spec}: {key} must be a{'n integer' if kind is int else ' number'}, "
+                              f"got {value!r}")
+
+
+def _interface_options(interface: str) -> dict[str, type | None] | None:
+    """Option name -> bool/int/float (or None: any) for a python-can interface; None when
+    its options cannot be known from its code."""
+    try:
+        module, name = can.interfaces.BACKENDS[interface]
+        cls = getattr(importlib.import_module(module), name)
+    except Exception:  # a backend whose driver package is missing: can.Bus will say so
+        return None
+    valid: dict[str, type | None] = {}
+    for klass in cls.__mro__:
+        init = vars(klass).get("__init__")
+        if init is None:
+            continue
+        try:
+            params = list(inspect.signature(init).parameters.values())[1:]
+        except (TypeError, ValueError):
+            return None
+        for p in params:
+            if p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) or p.name == "channel":
+                continue
+            valid.setdefault(p.name, _option_type(p))
+        if klass is can.BusABC:
+            break
+        keywords = next((p.name for p in params if p.kind is p.VAR_KEYWORD), None)
+        if keywords is not None:
+            read = _keys_read(init, keywords)
+            if read is None:
+                return None
+            for key in read:
+                valid.setdefault(key, None)
+    return valid
+
+
+def _keys_read(init, keywords: str) -> set[str] | None:
+    """The names an ``__init__`` reads from its ``**keywords`` dict (``kw.get("x")``,
+    ``kw["x"]``, ``"x" in kw``), if that is all it does besides handing them to the base
+    class's ``__init__``; None when it uses them any other way."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(init)))
+    except (OSError, TypeError, SyntaxError):
+        return None
+    read: set[str] = set()
+    understood: set[int] = set()  # ids of the Name nodes accounted for
+
+    def is_kw(node: ast.AST) -> bool:
+        return isinstance(node, ast.Name) and node.id == keywords
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            func = node.func
+            if isinstance(func, ast.Attribute) and is_kw(func.value):
+                if func.attr in ("get", "pop", "setdefault") and node.args and \
+                        isinstance(node.args[0], ast.Constant):
+                    read.add(str(node.args[0].value))
+                    understood.add(id(func.value))
+                elif func.attr == "update":  # adds options for the base class
+                    understood.add(id(func.value))
+            forwards = [k for k in node.keywords if k.arg is None and is_kw(k.value)]
+            if forwards and isinstance(func, ast.Attribute) and func.attr == "__init__":
+                understood.update(id(k.value) for k in forwards)
+        elif isinstance(node, ast.Subscript) and is_kw(node.value) and \
+                isinstance(node.slice, ast.Constant):
+            read.add(str(node.slice.value))
+            understood.add(id(node.value))
+        elif isinstance(node, ast.Compare) and len(node.comparators) == 1 and \
+                is_kw(node.comparators[0]) and isinstance(node.left, ast.Constant) and \
+                isinstance(node.ops[0], (ast.In, ast.NotIn)):
+            read.add(str(node.left.value))
+            understood.add(id(node.comparators[0]))
+    for node in ast.walk(tree):
+        if is_kw(node) and id(node) not in understood:
+            return None
+    return read
+
+
+def _option_type(param: inspect.Parameter) -> type | None:
+    for candidate in (param.annotation, type(param.default)):
+        if candidate in (bool, int, float):
+            return candidate
+    return None
 
 
 def _resolve_config(parsed: BusSpec, options: dict[str, object]

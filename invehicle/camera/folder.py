@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..data.drive import frame_times_ns
+from ..data.drive import frame_times_ns, is_frame_name
 from ..errors import DataError
 from .frame import Frame
 from .pacing import Pacer
@@ -46,7 +46,7 @@ class FolderSource:
         if not self.folder.is_dir():
             raise DataError(f"folder:{self.folder}: not a directory")
         self.times = frame_times_ns(self.folder)
-        self.ignored = sum(1 for p in self.folder.glob("*.jpg") if not p.stem.isdigit())
+        self.ignored = sum(1 for p in self.folder.glob("*.jpg") if not is_frame_name(p))
         if self.ignored:
             log.warning("folder:%s: %d .jpg files not named <capture_ns>.jpg are ignored",
                         self.folder, self.ignored)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import cv2
 
+from ..data.drive import MAX_CAPTURE_NS
 from ..errors import DataError
 from .frame import Frame
 from .pacing import Pacer
@@ -37,8 +38,10 @@ def read_frames_csv(path: str | Path) -> list[int]:
     times = []
     for line, row in enumerate(rows, start=2):
         text = (row.get("capture_ns") or "").strip()
-        if not text.isdigit():
-            raise DataError(f"{path}:{line}: capture_ns {text!r} is not an integer (ns)")
+        if not (text.isascii() and text.isdigit() and len(text) <= 19
+                and int(text) <= MAX_CAPTURE_NS):
+            raise DataError(f"{path}:{line}: capture_ns {text[:40]!r} is not a time in int64 "
+                            "nanoseconds")
         times.append(int(text))
     return times
 

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import sys
 
 from ..errors import ConfigError
-from ._common import add_vehicle_option, summary_line
+from ..outputs import atomic_open, check_output
+from ._common import add_force_option, add_vehicle_option, summary_line
 
 NAME = "decode"
 
@@ -24,6 +26,7 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--format", choices=("jsonl", "csv"), default="jsonl")
     parser.add_argument("-o", "--output", help="write records here instead of stdout")
     parser.add_argument("--stats", metavar="FILE", help="write the summary here as JSON")
+    add_force_option(parser, "an existing --output or --stats file")
     parser.add_argument("--channel", action="append", metavar="NAME",
                         help="vehicle-bus channel(s) in the log (default: the profile's; "
                              "'all' accepts every channel)")
@@ -31,28 +34,37 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..bus.logio import LogReader
     from ..vehicle.profile import load_profile
     from ..vehicle.stream import StateStream, decode_log
 
+    LogReader(args.log)  # a missing or unknown log fails before anything is written
+    inputs = [args.log, _profile_file(args.vehicle)]
+    outputs = [check_output(path, option=option, inputs=inputs, force=args.force)
+               for path, option in ((args.output, "--output"), (args.stats, "--stats")) if path]
+    if len(outputs) == 2 and outputs[0].resolve() == outputs[1].resolve():
+        raise ConfigError(f"--output and --stats are the same file ({args.output})")
     profile = load_profile(args.vehicle)
     channels = "profile" if not args.channel else None if "all" in args.channel else args.channel
     stream = StateStream(profile, channels)
-    out = _open_output(args.output, "--output") if args.output else sys.stdout
-    try:
+    frames = 0
+    with contextlib.ExitStack() as files:
+        out = files.enter_context(atomic_open(args.output, newline="", encoding="utf-8",
+                                              force=args.force)) if args.output else sys.stdout
         write = _writer(args.format, out)
         for _msg, _verdict, updates in decode_log(args.log, stream):
+            frames += 1
             for u in updates:
                 write(u)
-    finally:
-        if out is not sys.stdout:
-            out.close()
+        if not frames:  # inside the block: a log with no frame writes no output file
+            _no_frames(args.log, stream)
     for problem in stream.problems[:20]:
         print(f"warning: {problem}", file=sys.stderr)
     if len(stream.problems) > 20:
         print(f"warning: ... {stream.log_problems - 20} more bad lines", file=sys.stderr)
     summary = stream.stats()
     if args.stats:
-        with _open_output(args.stats, "--stats") as fh:
+        with atomic_open(args.stats, encoding="utf-8", force=args.force) as fh:
             json.dump(summary, fh, indent=2)
             fh.write("\n")
     else:
@@ -60,11 +72,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _open_output(path: str, option: str):
-    try:
-        return open(path, "w", newline="", encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{option} {path}: cannot write: {exc.strerror or exc}") from exc
+def _profile_file(vehicle: str) -> str | None:
+    """The profile's file when --vehicle names one (an output must not replace it)."""
+    return vehicle if vehicle.endswith(".toml") else None
+
+
+def _no_frames(log: str, stream) -> None:
+    from ..bus.logio import no_frames_error
+
+    raise no_frames_error(log, stream.log_problems, stream.problems)
 
 
 def _writer(fmt: str, out):

@@ -24,7 +24,7 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-from ._common import positive_float
+from ._common import duration, seed
 
 NAME = "demo"
 RELEASED = "deep_steering_sim.pt"
@@ -39,9 +39,9 @@ def add_subparser(subparsers) -> None:
                     "interventions, lateral offset, latency, dropped frames and E2E "
                     "rejections, with plots and a summary JSON. --log-summary instead "
                     "decodes the real Toyota RAV4 log and summarises it.")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="road seed (default 1000)")
-    parser.add_argument("--duration", type=positive_float, default=60.0, metavar="S",
-                        help="seconds of driving (default 60)")
+    parser.add_argument("--seed", type=seed, default=DEFAULT_SEED, help="road seed (default 1000)")
+    parser.add_argument("--duration", type=duration, default=60.0, metavar="S",
+                        help="seconds of driving (default 60, at most a day)")
     parser.add_argument("--checkpoint", metavar="CKPT",
                         help=f"model (default models/{RELEASED}, the released one)")
     parser.add_argument("--bus", metavar="SPEC", help="bus (default socketcan:vcan0 if it "
@@ -58,8 +58,11 @@ def add_subparser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.log_summary:
         return log_summary(args.log, args.vehicle)
+    from ..bus.spec import check_bus_options, parse_bus_spec
+
     checkpoint = _checkpoint(args.checkpoint)
     bus = args.bus or default_bus()
+    check_bus_options(parse_bus_spec(bus))  # before two processes start on it
     out = _out_dir(args.out)
     print(f"invehicle demo: seed {args.seed}, {args.duration:g} s on {bus}, model {checkpoint}; "
           f"output in {out}", file=sys.stderr, flush=True)
@@ -89,6 +92,9 @@ def _checkpoint(given: str | None) -> Path:
         hint = "" if given else (" (the released model is not in this checkout yet; pass "
                                  "--checkpoint CKPT, e.g. OUT/best.pt of 'invehicle train')")
         raise ModelError(f"{path}: checkpoint not found{hint}")
+    from ..model.checkpoint import load_model
+
+    load_model(path)  # hash, finite weights, fits its config: here, not in a child's log
     return path
 
 
@@ -96,9 +102,12 @@ def _out_dir(given: str | None) -> Path:
     import datetime as _dt
 
     from ..errors import DataError
+    from ..outputs import check_output_folder
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     out = Path(given) if given else Path("runs") / f"demo-{stamp}"
+    if given:
+        check_output_folder(out, option="--out")  # an earlier demo's files are not replaced
     try:
         out.mkdir(parents=True, exist_ok=bool(given))
     except OSError as exc:
@@ -323,6 +332,10 @@ def log_summary(log: str | None, vehicle: str) -> int:
     summary = _Summary()
     for msg, verdict, updates in decode_log(path, stream):
         summary.add(msg, verdict, updates)
+    if not summary.frames:
+        from ..bus.logio import no_frames_error
+
+        raise no_frames_error(path, stream.log_problems, stream.problems)
     for line in _report(path, profile, stream, summary):
         print(line)
     return 0

@@ -13,7 +13,7 @@ import sys
 import time
 
 from ..errors import ConfigError
-from ._common import add_bus_option, add_vehicle_option, positive_float, summary_line
+from ._common import add_bus_option, add_vehicle_option, duration, positive_int, summary_line
 
 NAME = "dump"
 DEFAULT_DURATION_S = 5.0  # a bus without --follow/--count: read this long
@@ -40,9 +40,11 @@ def add_subparser(subparsers) -> None:
                         help="with --log: vehicle-bus channel(s) (default: the profile's; "
                              "'all' accepts every channel)")
     parser.add_argument("--follow", action="store_true", help="keep reading the bus until Ctrl-C")
-    parser.add_argument("--count", type=int, metavar="N", help="stop after N frames shown")
-    parser.add_argument("--duration", type=positive_float, metavar="S",
-                        help=f"stop after S seconds (bus only; default {DEFAULT_DURATION_S:g})")
+    parser.add_argument("--count", type=positive_int, metavar="N",
+                        help="stop after N frames shown")
+    parser.add_argument("--duration", type=duration, metavar="S",
+                        help=f"stop after S seconds (bus only; default {DEFAULT_DURATION_S:g}; "
+                             "at most a day: --follow reads for ever)")
     parser.set_defaults(func=run)
 
 
@@ -60,8 +62,6 @@ def run(args: argparse.Namespace) -> int:
     from ..vehicle.profile import load_profile
     from ..vehicle.stream import StateStream
 
-    if args.count is not None and args.count <= 0:
-        raise ConfigError(f"--count must be positive, got {args.count}")
     if args.log and (args.follow or args.duration):
         raise ConfigError("--follow and --duration read a live bus; a --log is read to its end")
     profile = load_profile(args.vehicle)
@@ -89,12 +89,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _summarised(printer, stream, body) -> None:
+    """Run ``body``, then the summary line (also after Ctrl-C; an error is its own line)."""
     try:
         body()
-    finally:
-        sys.stdout.flush()
-        print(f"{printer.seen} frames, {printer.shown} shown; {summary_line(stream.stats())}",
-              file=sys.stderr)
+    except KeyboardInterrupt:
+        pass
+    sys.stdout.flush()
+    print(f"{printer.seen} frames, {printer.shown} shown; {summary_line(stream.stats())}",
+          file=sys.stderr)
 
 
 def _filter(codec, ids: list[int], names: list[str]) -> set[int] | None:
@@ -119,6 +121,7 @@ def _dump_log(args, reader, stream, printer) -> None:
         if args.count and printer.shown >= args.count:
             break
     stream.log_problems = reader.problem_count
+    reader.require_frames()  # no frame at all: one error line, no summary of nothing
     for problem in reader.problems[:20]:
         print(f"warning: {problem}", file=sys.stderr)
 

@@ -7,6 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from ..outputs import atomic_open, check_output
+from ._common import add_force_option, threads
+
 NAME = "eval"
 
 
@@ -39,29 +42,46 @@ def add_subparser(subparsers) -> None:
                    help="angle-curve figure (default runs/eval/<checkpoint>-<data>.png)")
     p.add_argument("--no-plot", action="store_true")
     p.add_argument("-o", "--output", type=Path, help="write the table/JSON here")
-    p.add_argument("--threads", type=int)
+    add_force_option(p, "an existing --output or --plot file")
+    p.add_argument("--threads", type=threads, help="torch threads (default: all cores)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from ..errors import ConfigError
     from ..train.session import cached_data
     from ..train.summary import evaluate_checkpoint
 
+    inputs = [args.checkpoint, *_data_files(args.data)]
+    plot = None if args.no_plot else args.plot or _default_plot(args)
+    outputs = [check_output(path, option=option, inputs=inputs, force=args.force)
+               for path, option in ((args.output, "--output"), (plot, "--plot")) if path]
+    if len(outputs) == 2 and outputs[0].resolve() == outputs[1].resolve():
+        raise ConfigError(f"--output and --plot are the same file ({args.output})")
     if args.threads:
         torch.set_num_threads(args.threads)
     result = evaluate_checkpoint(args.checkpoint, args.data, cached_data, frames=args.frames,
-                                 plot=None if args.no_plot else args.plot or _default_plot(args))
+                                 plot=plot, force=args.force)
     text = json.dumps(result.json, indent=2) + "\n" if args.format == "json" else result.markdown
     if args.output:
-        args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(text)
+        with atomic_open(args.output, encoding="utf-8", force=args.force) as fh:
+            fh.write(text)
     else:
         sys.stdout.write(text)
     if result.plot:
         print(f"angle curve: {result.plot}", file=sys.stderr)
     return 0
+
+
+def _data_files(specs: list[str]) -> list[Path]:
+    """The label files of the data specs (an output must not replace them)."""
+    files = []
+    for spec in specs:
+        root = Path(spec.partition(":")[2] if ":" in spec else spec)
+        files += [root / "labels.csv", root / "drive.toml", root / "can.log"]
+    return files
 
 
 def _default_plot(args: argparse.Namespace) -> Path:

@@ -8,7 +8,7 @@ import sys
 import threading
 import time
 
-from ._common import add_bus_option, positive_float
+from ._common import add_bus_option, add_force_option, duration, positive_int
 
 NAME = "record"
 
@@ -22,8 +22,10 @@ def add_subparser(subparsers) -> None:
                     "--duration / --count.")
     add_bus_option(parser)
     parser.add_argument("-o", "--output", required=True, metavar="FILE")
-    parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after S s")
-    parser.add_argument("--count", type=int, metavar="N", help="stop after N frames")
+    add_force_option(parser, "an existing log file")
+    parser.add_argument("--duration", type=duration, metavar="S",
+                        help="stop after S s (at most a day; omit it to record until Ctrl-C)")
+    parser.add_argument("--count", type=positive_int, metavar="N", help="stop after N frames")
     parser.set_defaults(func=run)
 
 
@@ -57,11 +59,13 @@ def run(args: argparse.Namespace) -> int:
 
     from ..bus.logio import check_writable, log_writer
     from ..bus.spec import open_bus
-    from ..errors import ConfigError
+    from ..outputs import check_output
 
-    if args.count is not None and args.count <= 0:
-        raise ConfigError(f"--count must be positive, got {args.count}")
-    check_writable(args.output)  # a bad suffix or folder fails before the bus opens
+    # a bad suffix or folder, or an earlier log, fails before the bus opens. The log is
+    # written in place, not through a temporary file: it is valid at every flush, and can be
+    # followed (tail -f) while recording.
+    check_output(args.output, option="--output", force=args.force)
+    check_writable(args.output)
     bus = open_bus(args.bus)
     try:
         writer = log_writer(args.output)

@@ -9,9 +9,14 @@ from pathlib import Path
 
 from ..errors import ConfigError
 from ..realtime import PLANT_PRIORITY, request_realtime
-from ._common import add_bus_option, add_realtime_option, positive_float
+from ._common import add_bus_option, add_realtime_option, add_vehicle_option, number
 
 NAME = "replay"
+# --speed bounds: slower than 1/1000 or faster than 1000x is no replay of a bus (and a factor
+# of 1e-300 turns the first deadline into an overflow)
+_speed = number(lo=1e-3, hi=1e3)
+DEFAULT_MAX_GAP_S = 60.0  # a longer silence between two logged frames is a clock jump
+MAX_GAP_LIMIT_S = 24 * 3600.0
 
 
 def add_subparser(subparsers) -> None:
@@ -27,9 +32,22 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("log", help="candump .log (or .log.gz), .asc, .blf, ... (python-can), "
                                     "or a drive folder")
     add_bus_option(parser)
-    parser.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
-                        help="playback speed factor (default 1.0; 2 = twice as fast)")
+    parser.add_argument("--speed", type=_speed, default=1.0, metavar="X",
+                        help="playback speed factor, 0.001 to 1000 (default 1.0; 2 = twice as "
+                             "fast)")
+    parser.add_argument("--max-gap", type=number(lo=0.0, lo_open=True, hi=MAX_GAP_LIMIT_S,
+                                                 unit="s"),
+                        default=DEFAULT_MAX_GAP_S, metavar="S",
+                        help="log files: refuse a log whose time jumps by more than S seconds "
+                             f"between two frames (default {DEFAULT_MAX_GAP_S:g}; at most a "
+                             "day): one frame stamped years ahead would otherwise make the "
+                             "replay wait for years")
     parser.add_argument("--loop", action="store_true", help="start over at the end, forever")
+    add_vehicle_option(parser)
+    parser.add_argument("--allow-commands", action="store_true",
+                        help="also send the vehicle's steering command frames found in the log "
+                             "(by default they are counted and not sent: a run folder's "
+                             "bus.log holds ENABLE=1 commands with valid CRCs)")
     parser.add_argument("--map", action="append", default=[], metavar="BUSCHANNEL=LOGCHANNEL",
                         help="e.g. vcan0=can0 (repeatable)")
     parser.add_argument("--camera-out", metavar="SPEC",
@@ -69,7 +87,8 @@ def replay_drive(path: Path, args: argparse.Namespace) -> int:
     bus = None
     try:
         bus = open_bus(args.bus)
-        replayer = DriveReplayer(drive, bus, camera, speed=args.speed)
+        replayer = DriveReplayer(drive, bus, camera, speed=args.speed,
+                                 refuse=_refused_ids(args))
         if not args.quiet:
             print(f"replaying {path}: {len(replayer.frames)} frames on {args.camera_out}, "
                   f"can.log on {args.bus}, speed {args.speed:g}", file=sys.stderr, flush=True)
@@ -83,7 +102,8 @@ def replay_drive(path: Path, args: argparse.Namespace) -> int:
         if bus is not None:
             bus.shutdown()
     can_stats = stats.can
-    print(f"replayed {can_stats.sent} CAN frames and {stats.frames_sent} camera frames in "
+    print(f"replayed {can_stats.sent} CAN frames ({can_stats.refused} steering commands not "
+          f"sent) and {stats.frames_sent} camera frames in "
           f"{can_stats.wall_s:.2f} s (speed {args.speed:g}, drive moved by {stats.shift_s:+.3f} "
           f"s); CAN max lateness {can_stats.max_late_s * 1e3:.2f} ms, {can_stats.send_errors} "
           f"send errors; camera max lateness {stats.frame_max_late_s * 1e3:.2f} ms, "
@@ -102,9 +122,9 @@ def replay_log(path: Path, args: argparse.Namespace) -> int:
     pending = [LogReader(path)]  # opened up front: a bad file fails before any bus opens
     readers: list[LogReader] = []
 
-    def source() -> LogReader:  # one reader per pass (--loop streams the file again)
+    def source():  # one reader per pass (--loop streams the file again)
         readers.append(pending.pop() if pending else LogReader(path))
-        return readers[-1]
+        return _checked_times(readers[-1], args.max_gap)
 
     buses = {}
     try:
@@ -114,20 +134,45 @@ def replay_log(path: Path, args: argparse.Namespace) -> int:
         bus = None if routes else open_bus(spec)
         if bus is not None:
             buses[None] = bus
-        player = LogPlayer(source, bus=bus, routes=routes,
-                           speed=args.speed, loop=args.loop)
+        player = LogPlayer(source, bus=bus, routes=routes, speed=args.speed, loop=args.loop,
+                           refuse=_refused_ids(args))
         stats = _play(player, args.quiet)
     finally:
         for bus in buses.values():
             bus.shutdown()
+    if stats.passes:  # a whole pass read nothing: garbage, or an empty file
+        readers[0].require_frames()
     problems = sum(r.problem_count for r in readers)
     for problem in (p for r in readers for p in r.problems[:20]):
         print(f"warning: {problem}", file=sys.stderr)
     print(f"replayed {stats.sent} frames in {stats.wall_s:.2f} s ({stats.passes} pass(es), "
-          f"speed {args.speed:g}); skipped {stats.skipped} unmapped, {stats.send_errors} send "
+          f"speed {args.speed:g}); skipped {stats.skipped} unmapped, {stats.refused} "
+          f"steering commands not sent, {stats.send_errors} send "
           f"errors, {problems} bad log lines; end error {stats.end_error_s * 1e3:+.2f} ms, "
           f"max lateness {stats.max_late_s * 1e3:.2f} ms", file=sys.stderr)
     return 1 if stats.send_errors and not stats.sent else 0
+
+
+def _checked_times(reader, max_gap_s: float):
+    """The reader's frames, refusing a non-finite timestamp or a jump beyond ``max_gap_s``.
+
+    Checked as the frames stream (a pre-scan would read an hour-long log twice), before the
+    player sleeps towards the frame: the refusal comes instead of the wait.
+    """
+    import math
+
+    previous = None
+    for k, msg in enumerate(reader):
+        t = msg.timestamp
+        if not math.isfinite(t):
+            raise ConfigError(f"{reader.path}: frame {k + 1} has timestamp {t!r}; refused")
+        if previous is not None and abs(t - previous) > max_gap_s:
+            raise ConfigError(f"{reader.path}: the time jumps by {t - previous:+.6g} s at frame "
+                              f"{k + 1} (more than --max-gap {max_gap_s:g} s: a clock jump, "
+                              f"or a log with long silences; pass a larger --max-gap to play "
+                              f"it); stopped after {k} frame(s)")
+        previous = t
+        yield msg
 
 
 def _play(player, quiet: bool):
@@ -145,3 +190,12 @@ def _play(player, quiet: bool):
             stats = player.stats
         bar.update(stats.sent - bar.n)
     return stats
+
+
+def _refused_ids(args: argparse.Namespace) -> list[tuple[int, bool]]:
+    """The vehicle's command message, which replay never sends unless --allow-commands."""
+    if args.allow_commands:
+        return []
+    from ..vehicle.profile import load_profile
+
+    return load_profile(args.vehicle).command_keys()

@@ -12,9 +12,20 @@ import sys
 import threading
 
 from ..realtime import RUNTIME_PRIORITY
-from ._common import add_bus_option, add_realtime_option, add_vehicle_option, positive_float
+from ..timecheck import MAX_CLOCK_OFFSET_S
+from ._common import (
+    add_bus_option,
+    add_realtime_option,
+    add_vehicle_option,
+    duration,
+    number,
+    threads,
+)
 
 NAME = "run"
+# camera-to-CAN offsets beyond MAX_CLOCK_OFFSET_S are refused (invehicle/timecheck.py says why)
+_offset = number(lo=-MAX_CLOCK_OFFSET_S, hi=MAX_CLOCK_OFFSET_S, unit="s")
+_max_gap = number(lo=0.0, lo_open=True, hi=60.0, unit="s")
 
 _ENGAGE_HELP = ("manual (default, a real car): steer only after an engage request: SIGUSR1 "
                 "or Enter on a terminal; SIGUSR2 or Enter again disengages. auto: engage "
@@ -46,24 +57,33 @@ def add_subparser(subparsers) -> None:
     parser.add_argument("--out", metavar="DIR", help="run folder (default runs/<UTC>-<vehicle>)")
     parser.add_argument("--runs-dir", default="runs", metavar="DIR",
                         help="where new run folders go (default runs)")
-    parser.add_argument("--duration", type=positive_float, metavar="S", help="stop after S s")
+    parser.add_argument("--duration", type=duration, metavar="S",
+                        help="stop after S s (at most a day; omit it to run until Ctrl-C)")
     parser.add_argument("--safety", metavar="FILE", help="safety limits (default calib/safety.toml)")
-    parser.add_argument("--camera-offset", type=float, metavar="S",
-                        help="camera-to-CAN clock offset (default calib/camera.toml's)")
-    parser.add_argument("--max-gap", type=positive_float, default=0.25, metavar="S",
+    parser.add_argument("--camera-offset", type=_offset, metavar="S",
+                        help=f"camera-to-CAN clock offset, within +-{MAX_CLOCK_OFFSET_S:g} s "
+                             "(default calib/camera.toml's)")
+    parser.add_argument("--max-gap", type=_max_gap, default=0.25, metavar="S",
                         help="reset the model after a gap in frames longer than this (0.25)")
     parser.add_argument("--kernel-filters", action="store_true",
                         help="receive only the profile's messages (socketcan: in the kernel); "
                              "bus.log then holds only those")
     add_realtime_option(parser, RUNTIME_PRIORITY,
                         "above the plant, advisable on a busy machine")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--threads", type=threads, default=1, help="torch threads (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..bus.spec import check_bus_options, parse_bus_spec
+    from ..outputs import check_output_folder
     from ..runtime import RuntimeConfig, open_runtime
+
+    # what can be refused without opening anything, before the model loads and the bus opens
+    check_bus_options(parse_bus_spec(args.bus))
+    if args.out:
+        check_output_folder(args.out, option="--out")  # a run folder is never reused
 
     cfg = RuntimeConfig(bus=args.bus, camera=args.camera, checkpoint=args.checkpoint,
                         vehicle=args.vehicle, predictor=args.predictor, engage=args.engage,
@@ -88,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
     for line in report_lines(summary):
         print(line, file=sys.stderr)
     print(f"summary: {runtime.folder.summary_path}", file=sys.stderr)
+    if runtime.failure is not None:  # the supervisor stopped the run (ENABLE=0 went out last)
+        print(f"invehicle run: error: {runtime.failure}", file=sys.stderr)
+        return 1
     return 0
 
 

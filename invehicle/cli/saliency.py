@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ..outputs import check_output
+from ._common import add_force_option
+
 NAME = "saliency"
 
 
@@ -24,6 +27,8 @@ def _range(text: str) -> tuple[int, int]:
         a, b = (int(v) for v in text.split(":"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected START:STOP, got {text!r}") from None
+    if not 0 <= a < b:
+        raise argparse.ArgumentTypeError(f"expected 0 <= START < STOP, got {text!r}")
     return a, b
 
 
@@ -41,6 +46,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--grid", type=Path, metavar="PNG", help="also write all frames in one PNG")
     p.add_argument("--mp4", type=Path, metavar="FILE", help="also write an MP4 of --mp4-range")
     p.add_argument("--mp4-range", type=_range, metavar="START:STOP")
+    add_force_option(p, "existing overlay, --grid or --mp4 files")
     p.set_defaults(func=run)
 
 
@@ -53,11 +59,20 @@ def run(args: argparse.Namespace) -> int:
 
     if args.mp4 and not args.mp4_range:
         raise ConfigError("--mp4 needs --mp4-range START:STOP")
+    inputs = [args.checkpoint]
+    for path, option in ((args.grid, "--grid"), (args.mp4, "--mp4")):
+        if path is not None:
+            check_output(path, option=option, inputs=inputs, force=args.force)
+    if args.grid is not None and args.mp4 is not None and args.grid.resolve() == \
+            args.mp4.resolve():
+        raise ConfigError(f"--grid and --mp4 are the same file ({args.grid})")
+    if args.out.exists() and not args.out.is_dir():
+        raise ConfigError(f"--out {args.out}: exists and is not a folder")
     model, _ckpt = load_model(args.checkpoint)
     seq = load_data(args.data, preprocess_of(model))[0]
-    written = write_overlays(model, seq, args.frames, args.out, args.grid)
+    written = write_overlays(model, seq, args.frames, args.out, args.grid, force=args.force)
     if args.mp4:
-        written.append(write_video(model, seq, *args.mp4_range, args.mp4))
+        written.append(write_video(model, seq, *args.mp4_range, args.mp4, force=args.force))
     for path in written:
         print(path)
     return 0

@@ -11,7 +11,20 @@ import json
 import sys
 from pathlib import Path
 
+from ._common import (
+    add_force_option,
+    fraction,
+    nonneg_float,
+    nonneg_int,
+    number,
+    positive_float,
+    positive_int,
+    seed,
+    threads,
+)
+
 NAME = "train"
+MAX_SIZE = 4096  # pixels per side of --input-size / --aggregate-pool: a 4K camera
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -21,6 +34,9 @@ def _size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
     if w < 1 or h < 1:
         raise argparse.ArgumentTypeError(f"size too small: {text!r}")
+    if w > MAX_SIZE or h > MAX_SIZE:
+        raise argparse.ArgumentTypeError(f"size too large (at most {MAX_SIZE} per side): "
+                                         f"{text!r}")
     return w, h
 
 
@@ -38,6 +54,12 @@ def _mirror(text: str) -> tuple[str, tuple[int, int, int]]:
     return "phases", phases  # type: ignore[return-value]
 
 
+_crop = number(lo=0.0, hi=0.95, hi_open=True)  # fraction of the image height
+_degrees = number(lo=0.0, hi=720.0, unit="deg")  # |steering-wheel angle|
+_epochs = number(lo=1, hi=100_000, integer=True)
+_lr = number(lo=0.0, lo_open=True, hi=1.0)  # Adam diverges long before 1
+
+
 def add_subparser(subparsers) -> None:
     p = subparsers.add_parser(
         NAME, help="train a steering model (Deep Steering or PilotNet)",
@@ -49,6 +71,7 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--data", action="append", required=True, metavar="SPEC",
                    help="udacity:DIR or drive:DIR (globs allowed; repeatable)")
     p.add_argument("-o", "--out", required=True, type=Path, help="output folder")
+    add_force_option(p, "an earlier run's checkpoints and logs in OUT (start over)")
     p.add_argument("--model", choices=("deep_steering", "pilotnet"), default="deep_steering")
     p.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
     p.add_argument("--ablation", choices=("no_residual", "no_feedback", "no_convlstm"))
@@ -57,32 +80,32 @@ def add_subparser(subparsers) -> None:
                    help="test-time feedback: own predictions (camera-only data) or the "
                         "measured vehicle state (the car)")
     g = p.add_argument_group("validation split")
-    g.add_argument("--val-fraction", type=float, default=0.05,
+    g.add_argument("--val-fraction", type=fraction, default=0.05,
                    help="fraction held out at the end of each chunk (default 0.05)")
-    g.add_argument("--val-chunks", type=int, default=1,
+    g.add_argument("--val-chunks", type=positive_int, default=1,
                    help="time chunks per sequence, each with its own held-out tail")
     g.add_argument("--val-data", action="append", default=[], metavar="SPEC",
                    help="validate on separate data instead of a split")
     g = p.add_argument_group("the paper's data reductions and augmentation")
     g.add_argument("--input-size", type=_size, metavar="WxH", help="network input size")
-    g.add_argument("--crop-top", type=float, help="fraction of the image height removed on top")
-    g.add_argument("--temporal-subsample", type=int, default=1, metavar="K",
+    g.add_argument("--crop-top", type=_crop, help="fraction of the image height removed on top")
+    g.add_argument("--temporal-subsample", type=positive_int, default=1, metavar="K",
                    help="keep every K-th frame of the training data")
-    g.add_argument("--salient-deg", type=float, metavar="DEG",
+    g.add_argument("--salient-deg", type=_degrees, metavar="DEG",
                    help="train only on frames with |angle| >= DEG and their neighbours")
-    g.add_argument("--salient-neighbours", type=int, default=10, metavar="N")
+    g.add_argument("--salient-neighbours", type=nonneg_int, default=10, metavar="N")
     g.add_argument("--mirror", type=_mirror, default=("none", (0, 0, 0)),
                    help="none, mix (original + mirrored each epoch) or phases:E1,E2,E3")
     g = p.add_argument_group("recipe")
-    g.add_argument("--epochs", type=int, default=30)
-    g.add_argument("--lr", type=float, default=1e-4)
-    g.add_argument("--weight-decay", type=float, default=5e-5)
-    g.add_argument("--batch", type=int, default=4, help="clips per batch (PilotNet: frames "
+    g.add_argument("--epochs", type=_epochs, default=30)
+    g.add_argument("--lr", type=_lr, default=1e-4)
+    g.add_argument("--weight-decay", type=nonneg_float, default=5e-5)
+    g.add_argument("--batch", type=positive_int, default=4, help="clips per batch (PilotNet: frames "
                    "per batch is --frame-batch)")
-    g.add_argument("--frame-batch", type=int, default=32)
-    g.add_argument("--clip-grad", type=float, default=15.0)
-    g.add_argument("--aux-weight", type=float, default=0.1)
-    g.add_argument("--run-windows", type=int, default=16)
+    g.add_argument("--frame-batch", type=positive_int, default=32)
+    g.add_argument("--clip-grad", type=positive_float, default=15.0)
+    g.add_argument("--aux-weight", type=nonneg_float, default=0.1)
+    g.add_argument("--run-windows", type=positive_int, default=16)
     g.add_argument("--aggregate-pool", type=_size, metavar="WxH",
                    help="average-pool every scale to at most WxH cells before its FC-128 "
                         "(not in the paper; fewer parameters)")
@@ -93,14 +116,14 @@ def add_subparser(subparsers) -> None:
                    help="which previous state fields reach the network (default "
                         "speed,torque,angle; e.g. speed,torque so a measured-feedback model "
                         "cannot copy the wheel angle; not in the paper)")
-    g.add_argument("--fc-dropout", type=float)
-    g.add_argument("--conv-dropout", type=float)
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--ema", type=float, default=0.0,
+    g.add_argument("--fc-dropout", type=fraction)
+    g.add_argument("--conv-dropout", type=fraction)
+    g.add_argument("--seed", type=seed, default=0)
+    g.add_argument("--ema", type=fraction, default=0.0,
                    help="validate and keep an exponential moving average of the weights "
                         "with this decay per step (e.g. 0.99; default off)")
-    g.add_argument("--max-batches", type=int, default=0, help=argparse.SUPPRESS)
-    p.add_argument("--threads", type=int, help="torch threads (default: all cores)")
+    g.add_argument("--max-batches", type=nonneg_int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--threads", type=threads, help="torch threads (default: all cores)")
     p.add_argument("--resume", nargs="?", const="auto", metavar="CKPT",
                    help="continue from CKPT (default OUT/last.pt) with the same options")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -140,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     from ..train.ddp import init_from_env, shutdown
     from ..train.loop import TrainConfig
     from ..train.report import plot_losses
-    from ..train.session import TrainRequest, train
+    from ..train.session import TrainRequest, prepare_out, train
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -157,6 +180,10 @@ def run(args: argparse.Namespace) -> int:
     resume = None
     if args.resume:
         resume = args.out / "last.pt" if args.resume == "auto" else Path(args.resume)
+    if resume is not None and args.force:
+        raise ConfigError("--resume continues an earlier run and --force starts over; "
+                          "give one of them")
+    prepare_out(args.out, resume=resume, force=args.force)
     req = TrainRequest(data=args.data, out=args.out, model=args.model, preset=args.preset,
                        ablation=args.ablation, feedback=args.feedback,
                        overrides=_overrides(args), val_fraction=args.val_fraction,

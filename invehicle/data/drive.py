@@ -24,7 +24,8 @@ from .. import __version__
 from ..camera.calib import CameraCalib, load_camera_calib
 from ..errors import ConfigError, DataError
 
-__all__ = ["DRIVE_FORMAT", "Drive", "open_drive", "write_drive_toml", "frame_times_ns"]
+__all__ = ["DRIVE_FORMAT", "MAX_CAPTURE_NS", "Drive", "open_drive", "write_drive_toml",
+           "frame_times_ns", "is_frame_name"]
 
 DRIVE_FORMAT = 1
 
@@ -66,12 +67,18 @@ class Drive:
         return self.frames_dir / f"{capture_ns}.jpg"
 
 
+MAX_CAPTURE_NS = 2**63 - 1  # int64 nanoseconds: the year 2262
+
+
+def is_frame_name(path: Path) -> bool:
+    """True for ``<capture_ns>.jpg`` with a time that fits int64 ns (numpy's, and the CSVs')."""
+    stem = path.stem
+    return stem.isascii() and stem.isdigit() and len(stem) <= 19 and int(stem) <= MAX_CAPTURE_NS
+
+
 def frame_times_ns(folder: Path) -> list[int]:
     """Capture times of ``folder``'s ``<capture_ns>.jpg`` files, sorted; other files ignored."""
-    times = []
-    for path in Path(folder).glob("*.jpg"):
-        if path.stem.isdigit():
-            times.append(int(path.stem))
+    times = [int(path.stem) for path in Path(folder).glob("*.jpg") if is_frame_name(path)]
     times.sort()
     return times
 

@@ -1,4 +1,10 @@
-"""Read frame files into model-ready arrays, counting (never hiding) unreadable ones."""
+"""Read frame files into model-ready arrays, counting (never hiding) unreadable ones.
+
+A JPEG cut short decodes in OpenCV to an image grey below the cut, without an error; frames are
+therefore checked for a complete JPEG first (:func:`invehicle.camera.folder.decode_jpeg`). A few
+unreadable frames split a sequence; more than 1% refuse the data set
+(invehicle/data/quality.py).
+"""
 
 from __future__ import annotations
 
@@ -11,8 +17,10 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from ..camera.folder import decode_jpeg
 from ..errors import DataError
 from .clips import Sequence, split_at_gaps
+from .quality import check_share
 
 __all__ = ["read_frames", "build_sequences"]
 
@@ -20,7 +28,12 @@ log = logging.getLogger(__name__)
 
 
 def _read(path: Path, preprocess) -> np.ndarray | None:
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        return None
+    image = decode_jpeg(data) if Path(path).suffix.lower() in (".jpg", ".jpeg") else \
+        cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None:
         return None
     try:
@@ -51,8 +64,11 @@ def build_sequences(name: str, paths: Seq[Path], labels: np.ndarray, times_ns: n
     """Sequences of readable, time-contiguous frames; unreadable frames split a sequence."""
     frames, ok = read_frames(paths, preprocess, desc=name)
     if (~ok).any():
+        first = paths[int(np.flatnonzero(~ok)[0])]
+        check_share(name, f"frames are unreadable or truncated (first {first})",
+                    int((~ok).sum()), len(paths))
         log.warning("%s: %d unreadable frame(s) skipped (the drive is split there), first %s",
-                    name, int((~ok).sum()), paths[int(np.flatnonzero(~ok)[0])])
+                    name, int((~ok).sum()), first)
     seqs: list[Sequence] = []
     runs = split_at_gaps(times_ns)
     for a, b in runs:

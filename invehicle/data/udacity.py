@@ -4,7 +4,9 @@
 radians, positive = left) and optionally ``speed`` (m/s) and ``torque``; frame_id is the capture
 time in Unix-epoch nanoseconds. HMB_3 (../shared/data/udacity-hmb3) has no speed or torque: those
 columns become NaN and are masked out of the loss. DIR may hold any contiguous part of a drive;
-rows without a frame file and malformed rows are counted and logged, never silently used.
+rows without a frame file and malformed rows are counted and logged, never silently used. A
+value outside its physical range (invehicle/data/quality.py) makes its row malformed, and more
+than 1% malformed rows refuse the file.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from ..errors import DataError
 from .clips import Sequence
 from .images import build_sequences
+from .quality import check_share, label_problem
 
 __all__ = ["load_udacity", "read_labels"]
 
@@ -41,21 +44,35 @@ def read_labels(path: Path) -> tuple[np.ndarray, np.ndarray, int]:
     cols = {name: header.index(name) for name in _COLUMNS if name in header}
     id_col = header.index("frame_id")
     ids, labels, rejected = [], [], 0
-    for row in rows[1:]:
+    first_problem = ""
+    for line, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue  # a blank line (often the last one) is no row
         try:
             frame_id = int(row[id_col])
+            if not 0 <= frame_id < 2**63:
+                raise ValueError(f"frame_id {frame_id} is not a time in ns")
             values = [math.nan] * 3
             for name, j in cols.items():
                 values[_COLUMNS[name]] = float(row[j])
             if not math.isfinite(values[2]):
                 raise ValueError("angle not finite")
-        except (ValueError, IndexError):
+            problem = next(filter(None, (label_problem(f, v) for f, v in
+                                         zip(("speed", "torque", "angle"), values,
+                                             strict=True))), None)
+            if problem:
+                raise ValueError(problem)
+        except (ValueError, IndexError) as exc:
             rejected += 1
+            first_problem = first_problem or f"line {line}: {exc}"
             continue
         ids.append(frame_id)
         labels.append(values)
     if not ids:
-        raise DataError(f"{path}: no valid label rows ({rejected} rejected)")
+        raise DataError(f"{path}: no valid label rows ({rejected} rejected"
+                        f"{'; first ' + first_problem if first_problem else ''})")
+    check_share(f"{path}", f"label rows are malformed or implausible (first {first_problem})",
+                rejected, rejected + len(ids))
     order = np.argsort(np.asarray(ids), kind="stable")
     return np.asarray(ids, np.int64)[order], np.asarray(labels, np.float64)[order], rejected
 

@@ -17,6 +17,7 @@ PilotNet exports as a plain ``frame [1, 3, 66, 200] -> angle [1, 1]`` (rad) grap
 from __future__ import annotations
 
 import logging
+import math
 import warnings
 from pathlib import Path
 
@@ -123,7 +124,12 @@ def export_checkpoint(path: str | Path, out: str | Path, fmt: str = "onnx") -> P
 
 
 def check_onnx(ckpt: str | Path, onnx_path: str | Path, seeds: int = 3) -> float:
-    """Largest |onnxruntime - PyTorch| over ``seeds`` random inputs and every output."""
+    """Largest |onnxruntime - PyTorch| over ``seeds`` random inputs and every output.
+
+    NaN anywhere (in either output, or in their difference) is ``nan``, never 0: Python's
+    ``max()`` skips NaN, so a model whose outputs are all NaN would otherwise "match" exactly.
+    Callers compare with ``not worst <= tolerance``, which is true for NaN.
+    """
     import onnxruntime as ort
 
     module = _module_for(ckpt)
@@ -137,5 +143,10 @@ def check_onnx(ckpt: str | Path, onnx_path: str | Path, seeds: int = 3) -> float
         ref = ref if isinstance(ref, tuple) else (ref,)
         got = session.run(None, {n: a.numpy() for n, a in zip(names, args, strict=True)})
         for r, g in zip(ref, got, strict=True):
-            worst = max(worst, float(np.max(np.abs(r.numpy() - g))) if r.numel() else 0.0)
+            if not r.numel():
+                continue
+            diff = float(np.max(np.abs(r.numpy().astype(np.float64) - g)))
+            if not (np.isfinite(r.numpy()).all() and np.isfinite(g).all()) or math.isnan(diff):
+                return math.nan
+            worst = max(worst, diff)
     return worst

@@ -37,6 +37,10 @@ class PilotNetConfig:
             raise ModelError("pilotnet config: the published input is 200x66")
         if not 0.0 <= self.dropout < 1.0:
             raise ModelError("pilotnet config: dropout must be in [0, 1)")
+        # written so that NaN fails too (every comparison with NaN is false)
+        if not (self.crop_top >= 0.0 and self.crop_bottom >= 0.0
+                and self.crop_top + self.crop_bottom < 0.95):
+            raise ModelError("pilotnet config: crop_top + crop_bottom must be in [0, 0.95)")
 
     @property
     def receptive_frames(self) -> int:

@@ -87,6 +87,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
     safety_cfg = load_safety_config(cfg.safety, auto_engage=cfg.engage == "auto")
     offset = _camera_offset(cfg)
     closers = []
+    owned_camera: CameraSource | None = None
     if predictor is None:
         predictor = load_predictor(cfg.checkpoint, cfg.predictor, device=cfg.device,
                                    threads=cfg.threads)
@@ -95,16 +96,20 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
             bus = open_bus(cfg.bus)
             closers.append(bus.shutdown)
         if camera is None:
-            camera = open_camera(cfg.camera)
+            camera = owned_camera = open_camera(cfg.camera)  # Runtime.stop closes it
         folder_path = Path(cfg.out) if cfg.out else new_run_dir(cfg.runs_dir, profile.name)
         folder = RunFolder(folder_path, channel=(profile.channels or ["can0"])[0])
-    except Exception:
+        # the commander checks here that every command it may send can be encoded
+        runtime = Runtime(profile, bus, camera, predictor,
+                          Safety(safety_cfg, profile.override_torque), folder,
+                          camera_offset_s=offset, max_gap_s=cfg.max_gap_s,
+                          kernel_filters=cfg.kernel_filters)
+    except Exception:  # nothing opened here may outlive a failed start
+        if owned_camera is not None:
+            owned_camera.close()
         for close in closers:
             close()
         raise
-    runtime = Runtime(profile, bus, camera, predictor, Safety(safety_cfg, profile.override_torque),
-                      folder, camera_offset_s=offset, max_gap_s=cfg.max_gap_s,
-                      kernel_filters=cfg.kernel_filters)
     runtime.closers.extend(closers)
     runtime.scheduling = scheduling
     folder.summary_fn = runtime.summary

@@ -14,6 +14,9 @@ append-only and flushed every ``flush_s`` (0.5 s), so after SIGKILL every file h
 the last half second or so of rows and at most one torn last line; ``summary.json`` is written
 to a temporary file and renamed, so it is always a whole JSON document at most ``summary_s``
 old. The OS keeps flushed data across a killed process; ``fsync`` (power loss) is not asked for.
+
+A run folder belongs to one run: an existing folder that holds anything is refused, never
+reused (opening its files for writing would empty an earlier run's records).
 """
 
 from __future__ import annotations
@@ -73,6 +76,21 @@ def new_run_dir(base: str | Path, vehicle: str, now: float | None = None) -> Pat
     raise DataError(f"run folder {base}: too many runs named {stamp}-{vehicle}")
 
 
+def _claim(root: Path) -> None:
+    """Make ``root`` the new run's folder: absent or empty, never an earlier run's."""
+    if root.exists() or root.is_symlink():
+        if not root.is_dir():
+            raise DataError(f"run folder {root}: exists and is not a folder")
+        if any(root.iterdir()):
+            raise DataError(f"run folder {root}: exists and is not empty; a run folder is "
+                            "never reused (choose a new --out, or leave it out for a new one)")
+        return
+    try:
+        root.mkdir(parents=True)
+    except OSError as exc:
+        raise DataError(f"run folder {root}: cannot create it: {exc.strerror or exc}") from exc
+
+
 def write_json_atomic(path: Path, data: dict) -> None:
     """Write ``data`` as JSON through a temporary file and a rename (never half a file)."""
     tmp = path.with_name(f".{path.name}.tmp")
@@ -116,7 +134,7 @@ class RunFolder:
     def __init__(self, root: str | Path, *, summary: Callable[[], dict] | None = None,
                  channel: str = "can0", flush_s: float = 0.5, summary_s: float = 1.0) -> None:
         self.root = Path(root)
-        self.root.mkdir(parents=True, exist_ok=True)
+        _claim(self.root)
         self.summary_fn = summary
         self.channel = channel
         self.flush_s, self.summary_s = flush_s, summary_s

@@ -4,6 +4,9 @@
     DRIVE/can.log            candump -L on can0: SteerReport1 100 Hz, VehicleVelocity 50 Hz
     DRIVE/frames/<ns>.jpg    20 FPS camera frames, capture time in the file name
     DRIVE/pose.csv           ground truth at 100 Hz
+    DRIVE/expert.csv         with ``labels="expert"``: the reference controller's command at
+                             each frame's capture time, beside the human's angle
+                             (:mod:`invehicle.sim.expert`)
     DRIVE/contact_sheet.png  16 frames over the drive; DRIVE/map.png the road from above
 
 Determinism: the world, the CAN jitter and the sensor noise all come from the seed, frames are
@@ -38,9 +41,10 @@ from ..vehicle.profile import load_profile
 from .busframes import KitStatus, steer_report, vehicle_velocity
 from .render import FrameState, Renderer
 from .sheets import TunnelMoments, contact_sheet, sheet_indices, write_map
-from .world import SIM_DT, World
+from .world import SIM_DT, Truth, World
 
-__all__ = ["EPOCH_2026", "epoch_base", "GenerateResult", "generate_drive"]
+__all__ = ["EPOCH_2026", "FRAME_EVERY", "LABELS", "POSE_HEADER", "driver_table", "epoch_base",
+           "pose_row", "GenerateResult", "generate_drive"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +52,16 @@ EPOCH_2026 = 1767225600  # 2026-01-01T00:00:00Z
 FRAME_EVERY = 5  # ticks per camera frame: 20 FPS at 100 Hz
 POSE_HEADER = ["t", "x_m", "y_m", "yaw_rad", "speed_ms", "wheel_deg", "offset_m",
                "curvature_1pm", "torque_nm", "s_m"]
+
+
+LABELS = ("expert",)  # extra label files a drive can get (``sim generate --labels``)
+
+
+def pose_row(t: float, truth: Truth) -> list[str]:
+    """One pose.csv row (:data:`POSE_HEADER`) for ``truth`` at Unix time ``t``."""
+    return [f"{t:.6f}", f"{truth.x:.4f}", f"{truth.y:.4f}", f"{truth.yaw:.6f}",
+            f"{truth.speed:.4f}", f"{truth.wheel_deg:.3f}", f"{truth.offset:.4f}",
+            f"{truth.curvature:.6f}", f"{truth.torque:.4f}", f"{truth.s:.3f}"]
 
 
 def epoch_base(seed: int) -> int:
@@ -124,13 +138,21 @@ def _render_jpeg(state: FrameState) -> bytes:
 
 
 def generate_drive(root: str | Path, *, minutes: float, seed: int, calib: CameraCalib,
-                   jobs: int = 1, progress: bool = True, command: str = "") -> GenerateResult:
-    """Write a drive of ``minutes`` for ``seed`` into ``root`` (which must not hold a drive)."""
+                   jobs: int = 1, progress: bool = True, command: str = "",
+                   labels: tuple[str, ...] = ()) -> GenerateResult:
+    """Write a drive of ``minutes`` for ``seed`` into ``root`` (which must not hold a drive).
+
+    ``labels``: extra label files (:data:`LABELS`); ``"expert"`` writes expert.csv. They are
+    computed beside the drive and change nothing else in it (same bytes with or without).
+    """
     root = Path(root)
     if minutes <= 0 or minutes > 600:
         raise ConfigError(f"--minutes must be in (0, 600], got {minutes}")
     if jobs < 1:
         raise ConfigError(f"--jobs must be at least 1, got {jobs}")
+    for name in labels:
+        if name not in LABELS:
+            raise ConfigError(f"--labels {name!r}: expected one of {', '.join(LABELS)}")
     if root.exists() and any(root.iterdir()):
         raise DataError(f"{root}: exists and is not empty; choose a new -o folder")
     frames_dir = root / "frames"
@@ -138,7 +160,7 @@ def generate_drive(root: str | Path, *, minutes: float, seed: int, calib: Camera
     duration = minutes * 60.0
     started = time.perf_counter()
     world = World(seed, duration)
-    job = _Job(root, world, calib, seed, duration, progress)
+    job = _Job(root, world, calib, seed, duration, progress, expert="expert" in labels)
     if jobs == 1:
         _init_worker_local(world, calib)
         job.run(None)
@@ -149,9 +171,10 @@ def generate_drive(root: str | Path, *, minutes: float, seed: int, calib: Camera
     write_drive_toml(
         root, vehicle="dbw", calib=calib, source="sim",
         provenance={"command": command, "seed": seed, "minutes": minutes,
-                    "size": f"{calib.width}x{calib.height}"},
+                    "size": f"{calib.width}x{calib.height}",
+                    **({"labels": list(labels)} if labels else {})},
         extra={"sim": {**world.scene.params(), "frames": job.frames,
-                       "epoch_base_s": epoch_base(seed), "driver": _driver_table(world)}},
+                       "epoch_base_s": epoch_base(seed), "driver": driver_table(world)}},
     )
     job.pictures()
     wall = time.perf_counter() - started
@@ -163,7 +186,8 @@ def _init_worker_local(world: World, calib: CameraCalib) -> None:
     _WORKER = (Renderer(world.scene, calib), calib.jpeg_quality)
 
 
-def _driver_table(world: World) -> dict:
+def driver_table(world: World) -> dict:
+    """The drive's human, for drive.toml's [sim.driver] (what habits the labels came from)."""
     t = world.driver.t
     return {k: round(float(v), 4) for k, v in vars(t).items()}
 
@@ -174,8 +198,13 @@ class _Job:
     CHUNK = 48  # frames simulated ahead while workers render the previous chunk
 
     def __init__(self, root: Path, world: World, calib: CameraCalib, seed: int,
-                 duration: float, progress: bool) -> None:
+                 duration: float, progress: bool, expert: bool = False) -> None:
         self.root, self.world, self.calib, self.seed = root, world, calib, seed
+        self.expert = None
+        if expert:  # imported here: a drive without expert labels never builds the controller
+            from .expert import Expert, ExpertLabelWriter
+
+            self.expert = (Expert(world), ExpertLabelWriter(root))
         self.ticks = int(round(duration / SIM_DT))
         self.n_frames = (self.ticks + FRAME_EVERY - 1) // FRAME_EVERY
         self.base = float(epoch_base(seed))
@@ -216,6 +245,8 @@ class _Job:
             if pending is not None:
                 self._write(pending[0], pending[1].get(), bar)
         canlog.close()
+        if self.expert is not None:
+            self.expert[1].close()
         bar.close()
         self.can_frames = canlog.count
 
@@ -224,9 +255,7 @@ class _Job:
         world.step()
         truth = world.truth()
         t = self.base + truth.t
-        pose.writerow([f"{t:.6f}", f"{truth.x:.4f}", f"{truth.y:.4f}", f"{truth.yaw:.6f}",
-                       f"{truth.speed:.4f}", f"{truth.wheel_deg:.3f}", f"{truth.offset:.4f}",
-                       f"{truth.curvature:.6f}", f"{truth.torque:.4f}", f"{truth.s:.3f}"])
+        pose.writerow(pose_row(t, truth))
         report = steer_report(truth.wheel_deg + float(rng.normal(0.0, 0.04)), truth.torque,
                               KitStatus())
         canlog.add(self.encoder.frame("SteerReport1", report, t + canlog.jitter()))
@@ -239,6 +268,10 @@ class _Job:
         index = k // FRAME_EVERY
         self.path_xy.append((truth.x, truth.y))
         capture_ns = int(round((t + float(rng.uniform(-2e-4, 2e-4))) * 1e9))
+        if self.expert is not None:  # the expert's command for the state at this capture
+            expert, labels = self.expert
+            labels.add(capture_ns, truth.t, truth.wheel_deg, expert.angle_deg(truth), "human",
+                       False)
         if self.moments.due(truth.s + world.vehicle.p.wheelbase_m):
             self.sheet_at.add(index)
         if index in self.sheet_at:

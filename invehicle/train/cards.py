@@ -10,7 +10,7 @@ import datetime as _dt
 from pathlib import Path
 from typing import Any
 
-from ..model.checkpoint import load_checkpoint
+from ..model.checkpoint import load_checkpoint, weights_sha256
 from .evaluate import EvalRow
 from .summary import machine
 
@@ -32,7 +32,8 @@ def write_card(ckpt_path: Path, trained: Any, by_name: dict[str, EvalRow], rows:
     lines = [
         f"# {ckpt_path.name}", "",
         f"{ckpt.kind}, feedback mode **{ckpt.feedback_mode}**, {trained.params:,} parameters, "
-        f"{size_mb:.1f} MB. Released {_dt.date.today().isoformat()} on {machine()}.", "",
+        f"{size_mb:.1f} MB. Released {_dt.date.today().isoformat()} on {machine()}. Weights "
+        f"SHA-256 `{weights_sha256(ckpt.state_dict)}` (checked on every load).", "",
         "## Data", "",
         f"Trained on `{ckpt.provenance.get('data')}` ({ckpt.provenance.get('train_frames')} "
         f"training frames); model selection on {ckpt.provenance.get('val')}. Best epoch "

@@ -7,6 +7,9 @@ validation sequences exactly as ``invehicle eval`` would (streamed, test-time fe
 ``best.pt`` keeps the best angle RMSE, ``last.pt`` everything needed to resume (optimizer,
 scheduler, epoch, RNG). Batches depend only on (seed, epoch) and the torch RNG is restored, so a
 run resumed from ``last.pt`` continues exactly where the interrupted one would have.
+
+A loss or gradient norm that is not finite stops the run at that step with a ModelError: one
+NaN step turns every weight NaN, and the epochs after it would only save NaN checkpoints.
 """
 
 from __future__ import annotations
@@ -66,8 +69,15 @@ class TrainConfig:
             raise ModelError(f"train: mirror must be none, mix or phases, got {self.mirror!r}")
         if self.mirror == "phases":
             self.epochs = sum(self.mirror_phases)
-        if self.epochs < 1 or self.lr <= 0 or self.batch < 1 or self.clip_grad <= 0:
-            raise ModelError("train: epochs, lr, batch and clip_grad must be positive")
+        # comparisons written so that NaN fails them too
+        if not (self.epochs >= 1 and self.lr > 0 and self.batch >= 1 and self.clip_grad > 0
+                and self.frame_batch >= 1 and self.run_windows >= 1):
+            raise ModelError("train: epochs, lr, batch, frame_batch, run_windows and clip_grad "
+                             "must be positive")
+        for name in ("lr", "weight_decay", "clip_grad", "aux_weight"):
+            if not math.isfinite(getattr(self, name)) or getattr(self, name) < 0:
+                raise ModelError(f"train: {name} must be a finite number >= 0, got "
+                                 f"{getattr(self, name)!r}")
         if not 0.0 <= self.ema < 1.0:
             raise ModelError("train: ema must be in [0, 1)")
 
@@ -182,7 +192,10 @@ class Trainer:
             loss, parts = self.task.loss(self.module, batch)
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip_grad)
+            norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip_grad)
+            # after backward: under DDP the gradients (and so the norm) are the same on every
+            # process, so every process stops at the same step instead of one hanging
+            self._check_finite(float(loss.detach()), float(norm), epoch)
             self.opt.step()
             if self.ema is not None:
                 self.ema.update_parameters(self.model)
@@ -204,6 +217,14 @@ class Trainer:
         reduced = all_reduce_sum([sums[k] for k in keys] + [float(n)], self.ddp)
         means = {k: v / max(reduced[-1], 1.0) for k, v in zip(keys, reduced[:-1], strict=True)}
         return self._finish_epoch(epoch, phase, means, n, time.monotonic() - start, writer)
+
+    def _check_finite(self, loss: float, grad_norm: float, epoch: int) -> None:
+        if not (math.isfinite(loss) and math.isfinite(grad_norm)):
+            raise ModelError(f"train: loss {loss}, gradient norm {grad_norm} at epoch "
+                             f"{epoch + 1}, step "
+                             f"{self.progress.step + 1}: stopped before the weights are spoilt "
+                             f"(lr {self.cfg.lr:g}, clip_grad {self.cfg.clip_grad:g}, aux_weight "
+                             f"{self.cfg.aux_weight:g}; check the labels and the recipe)")
 
     def _finish_epoch(self, epoch: int, phase: str, means: dict[str, float], n: int,
                       seconds: float, writer) -> dict[str, Any]:

@@ -13,8 +13,9 @@ from ..data.clips import Sequence
 from ..errors import DataError
 from ..model.saliency import overlay, saliency_for_frame
 from ..model.streaming import preprocess_of
+from ..outputs import atomic_path, check_output
 
-__all__ = ["frame_overlay", "write_overlays", "write_video"]
+__all__ = ["frame_overlay", "overlay_paths", "write_overlays", "write_video"]
 
 log = logging.getLogger(__name__)
 
@@ -48,44 +49,61 @@ def _caption(image: np.ndarray, text: str) -> np.ndarray:
     return out
 
 
+def _imwrite(path: Path, image: np.ndarray, force: bool) -> None:
+    with atomic_path(path, force=force) as tmp:
+        if not cv2.imwrite(str(tmp), image):
+            raise DataError(f"{path}: OpenCV cannot write it")
+
+
+def overlay_paths(seq: Sequence, indices: list[int], out_dir: Path) -> list[Path]:
+    """Where :func:`write_overlays` puts the PNG of each frame."""
+    return [out_dir / f"saliency_{int(seq.times_ns[i])}.png" for i in indices
+            if 0 <= i < len(seq)]
+
+
 def write_overlays(model: nn.Module, seq: Sequence, indices: list[int], out_dir: Path,
-                   grid: Path | None = None) -> list[Path]:
-    """One PNG per frame in ``out_dir``; ``grid``: frames side by side with their overlays."""
+                   grid: Path | None = None, force: bool = False) -> list[Path]:
+    """One PNG per frame in ``out_dir``; ``grid``: frames side by side with their overlays.
+
+    Every file is checked first (an existing one needs ``force``) and written atomically.
+    """
+    for path in overlay_paths(seq, indices, out_dir) + ([grid] if grid is not None else []):
+        check_output(path, option="saliency output", force=force)
     out_dir.mkdir(parents=True, exist_ok=True)
     written, rows = [], []
     for i in indices:
         over = frame_overlay(model, seq, i)
         path = out_dir / f"saliency_{int(seq.times_ns[i])}.png"
-        cv2.imwrite(str(path), over)
+        _imwrite(path, over, force)
         written.append(path)
         angle = seq.labels[i, 2]
         where = f"{seq.name} frame {i}"
         text = f"{where}, angle {angle:+.3f} rad" if np.isfinite(angle) else where
         rows.append(np.hstack([_caption(_original(seq, i), text), over]))
     if grid is not None and rows:
-        grid.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(grid), np.vstack(rows))
+        _imwrite(grid, np.vstack(rows), force)
         written.append(grid)
     return written
 
 
 def write_video(model: nn.Module, seq: Sequence, start: int, stop: int, path: Path,
-                fps: float = 20.0) -> Path:
-    """Overlays of frames [start, stop) as an MP4 (cv2.VideoWriter, mp4v)."""
+                fps: float = 20.0, force: bool = False) -> Path:
+    """Overlays of frames [start, stop) as an MP4 (cv2.VideoWriter, mp4v), written atomically."""
     context = getattr(model.config, "receptive_frames", 1)
     start = max(start, context - 1)
-    if stop <= start:
-        raise DataError(f"saliency: empty video range {start}:{stop}")
+    if stop <= start or start >= len(seq):
+        raise DataError(f"saliency: empty video range {start}:{stop} ({len(seq)} frames)")
+    check_output(path, option="--mp4", force=force)
     first = frame_overlay(model, seq, start)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps,
-                             (first.shape[1], first.shape[0]))
-    if not writer.isOpened():
-        raise DataError(f"{path}: OpenCV cannot write MP4 here")
-    try:
-        writer.write(first)
-        for i in range(start + 1, min(stop, len(seq))):
-            writer.write(frame_overlay(model, seq, i))
-    finally:
-        writer.release()
+    with atomic_path(path, force=force) as tmp:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                 (first.shape[1], first.shape[0]))
+        if not writer.isOpened():
+            raise DataError(f"{path}: OpenCV cannot write MP4 here")
+        try:
+            writer.write(first)
+            for i in range(start + 1, min(stop, len(seq))):
+                writer.write(frame_overlay(model, seq, i))
+        finally:
+            writer.release()
     return path

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ..outputs import atomic_path
 from .evaluate import EvalRow
 
 __all__ = ["rows_to_json", "rows_to_markdown", "plot_angle_curve", "plot_losses"]
@@ -111,6 +112,7 @@ def plot_losses(log_csv: str | Path, path: str | Path) -> Path | None:
     ax2.set_ylabel("validation angle RMSE (rad)")
     fig.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with atomic_path(path, force=True) as tmp:  # the run's own figure, redrawn each run
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
     return Path(path)

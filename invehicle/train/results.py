@@ -294,7 +294,8 @@ def _saliency_figure(ckpt: Path, test: list[str], base: TrainRequest, path: Path
     start = getattr(model.config, "receptive_frames", 1)
     angle = seq.labels[start:, 2]
     picks = [int(np.nanargmax(angle)), int(np.nanargmin(np.abs(angle))), int(np.nanargmin(angle))]
-    write_overlays(model, seq, [start + i for i in picks], path.parent / "saliency", grid=path)
+    write_overlays(model, seq, [start + i for i in picks], path.parent / "saliency", grid=path,
+                   force=True)  # the docs' figure, remade on purpose
     shutil.rmtree(path.parent / "saliency", ignore_errors=True)  # the grid is what docs keep
     return path
 

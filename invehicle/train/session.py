@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from ..data.clips import Sequence, load_data, salient_only, split_sequences, temporal_subsample
-from ..errors import DataError
+from ..errors import ConfigError, DataError, ModelError
+from ..model.checkpoint import build_model as build_checkpoint_model
 from ..model.checkpoint import load_checkpoint, provenance
 from ..model.config import preset
 from ..model.deep_steering import DeepSteering
@@ -28,7 +29,11 @@ from ..model.streaming import preprocess_of
 from .ddp import DDPContext
 from .loop import TrainConfig, Trainer
 
-__all__ = ["TrainRequest", "build_model", "load_split", "train", "cached_data"]
+__all__ = ["TrainRequest", "build_model", "load_split", "train", "cached_data", "RUN_FILES",
+           "prepare_out"]
+
+# What a training run writes into its folder (the trainer appends to the CSVs)
+RUN_FILES = ("best.pt", "last.pt", "log.csv", "steps.csv", "loss.png")
 
 log = logging.getLogger(__name__)
 
@@ -55,8 +60,10 @@ class TrainRequest:
 def build_model(req: TrainRequest) -> torch.nn.Module:
     if req.resume is not None:  # the run's model is whatever the checkpoint holds
         ckpt = load_checkpoint(req.resume)
-        cls = DeepSteering if ckpt.kind == "deep_steering" else PilotNet
-        return cls(ckpt.config)
+        if ckpt.train_state is None:  # before any data is read
+            raise ModelError(f"{req.resume}: no training state to resume from (a released "
+                             "model?)")
+        return build_checkpoint_model(ckpt).train()  # its weights fit its config
     if req.model == "pilotnet":
         return PilotNet(PilotNetConfig(**{k: v for k, v in req.overrides.items()
                                           if k in ("crop_top", "crop_bottom", "dropout")}))
@@ -64,6 +71,33 @@ def build_model(req: TrainRequest) -> torch.nn.Module:
         raise DataError(f"train: unknown model {req.model!r} (deep_steering, pilotnet)")
     return DeepSteering(preset(req.preset, ablation=req.ablation, feedback_mode=req.feedback,
                                **req.overrides))
+
+
+def prepare_out(out: Path, *, resume: Path | None, force: bool) -> None:
+    """Refuse to start a run over an earlier one in ``out`` (before any data is read).
+
+    Continuing it is ``--resume``; starting over is ``--force``, which removes the earlier
+    run's logs (they are appended to, and would mix two runs) and lets its checkpoints be
+    replaced. Without either, nothing of the earlier run is touched.
+    """
+    from ..outputs import check_output_folder
+
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"-o {out}: exists and is not a folder")
+    if not out.exists():
+        check_output_folder(out, option="-o")  # refuses a path below a file
+        return
+    if resume is not None:
+        return
+    earlier = [name for name in RUN_FILES if (out / name).exists()]
+    if not earlier:
+        return
+    if not force:
+        raise ConfigError(f"-o {out}: holds {', '.join(earlier)} of an earlier run; pass "
+                          "--resume to continue it, --force to start over (replacing them), "
+                          "or choose a new folder")
+    for name in ("log.csv", "steps.csv"):
+        (out / name).unlink(missing_ok=True)
 
 
 @functools.lru_cache(maxsize=8)

@@ -16,6 +16,7 @@ from ..data.clips import Sequence, select_frames
 from ..errors import DataError
 from ..model.checkpoint import load_model
 from ..model.streaming import preprocess_of
+from ..outputs import atomic_path
 from .evaluate import EvalRow, ModelUnderTest, evaluate
 from .report import plot_angle_curve, rows_to_json, rows_to_markdown
 
@@ -43,7 +44,9 @@ class CheckpointEval:
 def evaluate_checkpoint(path: Path, specs: list[str],
                         loader: Callable[[list[str], Any], list[Sequence]], *,
                         frames: tuple[int | None, int | None] | None = None,
-                        plot: Path | None = None) -> CheckpointEval:
+                        plot: Path | None = None, force: bool = False) -> CheckpointEval:
+    """Evaluate ``path`` on ``specs``; ``plot``: write the angle curve there (atomically;
+    ``force`` replaces an existing file)."""
     model, ckpt = load_model(path)
     seqs = loader(specs, preprocess_of(model))
     if frames is not None:
@@ -67,9 +70,10 @@ def evaluate_checkpoint(path: Path, specs: list[str],
         t0 = seqs[0].times_ns[0]
         t_s = np.concatenate([(s.times_ns - t0) / 1e9 for s in seqs])
         shown = {path.stem: np.concatenate(preds[path.stem])[:, 2]}
-        out_plot = plot_angle_curve(plot, t_s, truth, shown,
-                                    f"{path.name} on {', '.join(specs)} "
-                                    f"({'no' if used == 'none' else used} feedback)")
+        with atomic_path(plot, force=force) as tmp:
+            plot_angle_curve(tmp, t_s, truth, shown, f"{path.name} on {', '.join(specs)} "
+                             f"({'no' if used == 'none' else used} feedback)")
+        out_plot = Path(plot)
     head = (f"`{path}` ({ckpt.kind}, feedback {used}) on {', '.join(specs)}: "
             f"{rows[0].frames} frames; {meta['date']}, {meta['machine']}\n\n")
     return CheckpointEval(rows, rows_to_json(rows, **meta), head + rows_to_markdown(rows),

@@ -64,23 +64,32 @@ def test_dump_live_bus_reads_for_a_duration(dbw, mcast_group):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     encoder = FrameEncoder(dbw.codec())
     filler = FrameEncoder(dbw.codec())
+    sent = 0
     with open_bus(mcast_group) as bus:
-        end = time.monotonic() + 3.5
-        while time.monotonic() < end and dump.poll() is None:
-            bus.send(encoder.frame("VehicleVelocity", {"VEH_VEL_BRK": 36.0, "VEH_VEL_PRPL": 36.0,
+        # send until dump ends by its own --duration, however long it took to start (a loaded
+        # machine starts python slowly): the cap only stops a dump that never ends
+        cap = time.monotonic() + 120
+        while time.monotonic() < cap and dump.poll() is None:
+            bus.send(encoder.frame("VehicleVelocity", {"VEH_VEL_BRK": 36.0,
+                                                       "VEH_VEL_PRPL": (sent % 30000) / 100,
                                                        "DIR_SRC": 0}))
+            sent += 1
             bus.send(filler.frame("SteerCmd", {"CMD_ANGLE": 1.0, "CMD_TYPE": 2, "ENABLE": 0,
                                                "CLEAR": 0, "IGNORE": 0, "RATE_LIMIT": 0,
                                                "ACCEL_LIMIT": 0}))
             time.sleep(0.02)
+        ended_by_itself = dump.poll() is not None
     out, err = dump.communicate(timeout=30)
-    assert dump.returncode == 0, err
+    assert dump.returncode == 0 and ended_by_itself, err
     lines = out.splitlines()
-    assert len(lines) > 10, err  # the first ~second goes by while python starts
     assert all(CANDUMP.match(line) for line in lines)
     assert all(" 107#" in line and "VEH_VEL_BRK=36 km/h" in line and line.endswith("  ok")
                for line in lines)
     assert "rejected: none" in err
+    # it read for its duration: several frames, and every one sent between its first and its
+    # last (a sequence number in VEH_VEL_PRPL), none lost; how many is a count of time
+    seq = [round(float(re.search(r"VEH_VEL_PRPL=(\S+)", line)[1]) * 100) for line in lines]
+    assert len(seq) >= 2 and seq == list(range(seq[0], seq[0] + len(seq))), (seq[:20], err)
 
 
 def test_dump_and_decode_errors_are_one_line(tmp_path):

@@ -17,7 +17,6 @@ import pytest
 
 from invehicle.bus.txguard import TxGuard
 from invehicle.control.commander import Commander
-from invehicle.control.inputs import InputBoard
 from invehicle.control.limits import load_safety_config
 from invehicle.control.safety import EngageState, Safety, SafetyInputs
 from invehicle.errors import ConfigError

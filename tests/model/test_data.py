@@ -37,20 +37,43 @@ def _images(n: int, seed: int = 0) -> list[np.ndarray]:
 
 def test_udacity_layout_counts_bad_rows_and_splits_at_gaps(tmp_path: Path,
                                                          caplog: pytest.LogCaptureFixture):
-    ids = [T0 + k * 50_000_000 for k in range(30)]
-    angles = [0.01 * k for k in range(30)]
-    root = write_udacity_dir(tmp_path / "d", _images(30), ids, angles,
-                             extra_rows=["notanumber,0.1", f"{T0 + 99 * 50_000_000},0.5"])
+    # 120 frames: one unreadable frame and one malformed row stay under the 1% refusal share
+    ids = [T0 + k * 50_000_000 for k in range(120)]
+    angles = [0.001 * k for k in range(120)]
+    root = write_udacity_dir(tmp_path / "d", _images(120), ids, angles,
+                             extra_rows=["notanumber,0.1", f"{T0 + 999 * 50_000_000},0.5"])
     (root / "frames" / f"{ids[10]}.jpg").write_bytes(b"not a jpeg")  # unreadable frame
     seqs = load_data(f"udacity:{root}", PRE)
-    assert [len(s) for s in seqs] == [10, 19]           # split at the unreadable frame
+    assert [len(s) for s in seqs] == [10, 109]          # split at the unreadable frame
     assert all(s.camera_only for s in seqs)
     assert np.isnan(seqs[0].labels[:, :2]).all()        # no speed/torque in this layout
-    assert seqs[1].labels[0, 2] == pytest.approx(0.11)
+    assert seqs[1].labels[0, 2] == pytest.approx(0.011)
     assert seqs[0].frames.shape == (10, 32, 48, 3)
     assert "rejected 1 malformed label rows" in caplog.text
     assert "1 rows without a frame file" in caplog.text
     assert "unreadable frame" in caplog.text
+
+
+@pytest.mark.parametrize("damage, match", [
+    ("two_unreadable_frames", "2 of 30 frames are unreadable or truncated"),
+    ("truncated_jpeg", "1 of 30 frames are unreadable or truncated"),
+    ("angle_1e308", "1 of 30 label rows are malformed or implausible"),
+])
+def test_damaged_data_sets_are_refused_above_one_percent(tmp_path: Path, damage: str,
+                                                         match: str) -> None:
+    """A truncated JPEG decodes (grey below the cut) and an angle of 1e308 is finite: both are
+    counted as broken, and a data set with more than 1% broken is refused, not used."""
+    ids = [T0 + k * 50_000_000 for k in range(30)]
+    angles = ["1e308" if damage == "angle_1e308" and k == 3 else 0.01 * k for k in range(30)]
+    root = write_udacity_dir(tmp_path / "d", _images(30), ids, [float(a) for a in angles])
+    frames = sorted((root / "frames").glob("*.jpg"))
+    if damage == "two_unreadable_frames":
+        frames[3].write_bytes(b"not a jpeg")
+        frames[20].write_bytes(b"")
+    if damage == "truncated_jpeg":
+        frames[5].write_bytes(frames[5].read_bytes()[:300])
+    with pytest.raises(DataError, match=match):
+        load_data(f"udacity:{root}", PRE)
 
 
 @pytest.mark.parametrize("content, match", [

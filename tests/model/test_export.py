@@ -74,3 +74,35 @@ def test_pilotnet_and_cli(tmp_path: Path, capsys: pytest.CaptureFixture) -> None
     assert (tmp_path / "p.onnx").is_file()
     assert "max |diff|" in capsys.readouterr().err
     assert check_onnx(ckpt, tmp_path / "p.onnx") < 1e-4
+
+
+def test_a_model_whose_outputs_are_nan_fails_parity_and_writes_no_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """Finite weights (so it loads) so large that every output overflows to NaN: Python's max()
+    skips NaN, so this used to report a perfect match and keep the file."""
+    import math
+
+    model = PilotNet()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.copy_(torch.where(torch.rand_like(p) < 0.5, -3e38, 3e38))
+    ckpt = save_checkpoint(tmp_path / "overflow.pt", model, NORM)
+    onnx_path = export_checkpoint(ckpt, tmp_path / "probe.onnx")
+    assert math.isnan(check_onnx(ckpt, onnx_path))
+    assert main(["export", "--checkpoint", str(ckpt), "-o", str(tmp_path / "m.onnx")]) == 2
+    assert "not written" in capsys.readouterr().err
+    assert not (tmp_path / "m.onnx").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp-")]
+
+
+def test_export_refuses_to_replace_an_onnx_file_or_its_checkpoint(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    ckpt = save_checkpoint(tmp_path / "p.pt", PilotNet(), NORM)
+    (tmp_path / "p.onnx").write_text("an earlier export")
+    assert main(["export", "--checkpoint", str(ckpt)]) == 2
+    assert "p.onnx: exists; pass --force" in capsys.readouterr().err
+    assert main(["export", "--checkpoint", str(ckpt), "-o", str(ckpt), "--force"]) == 2
+    assert "is also an input" in capsys.readouterr().err
+    assert (tmp_path / "p.onnx").read_text() == "an earlier export"
+    assert main(["export", "--checkpoint", str(ckpt), "--force"]) == 0
+    assert check_onnx(ckpt, tmp_path / "p.onnx") < 1e-4

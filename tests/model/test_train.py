@@ -220,3 +220,41 @@ def test_fed_back_fields_leave_the_angle_out() -> None:
         other, _ = model(clip, None, speed, valid)
     assert torch.equal(base, same)
     assert not torch.allclose(base, other)
+
+
+def test_a_non_finite_recipe_is_refused_before_training() -> None:
+    from invehicle.errors import ModelError
+
+    for bad in ({"aux_weight": float("nan")}, {"clip_grad": float("nan")},
+                {"lr": float("nan")}, {"lr": float("inf")}, {"weight_decay": -1.0}):
+        with pytest.raises(ModelError):
+            TrainConfig(**bad)
+
+
+def test_training_stops_at_the_first_non_finite_loss(udacity_dir: Path, tmp_path: Path) -> None:
+    """An lr of 1e30 blows the weights up within a step or two: the run stops there, and no
+    NaN checkpoint is written."""
+    from invehicle.errors import ModelError
+
+    req = TrainRequest(data=[f"udacity:{udacity_dir}"], out=tmp_path / "run", model="pilotnet",
+                       recipe=TrainConfig(epochs=2, lr=1e30, frame_batch=8, clip_grad=1e30),
+                       val_fraction=0.3)
+    with pytest.raises(ModelError, match="not finite|stopped before the weights are spoilt"):
+        train(req)
+    assert not (tmp_path / "run" / "best.pt").exists()
+
+
+def test_train_refuses_a_folder_holding_an_earlier_run(udacity_dir: Path, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "best.pt").write_bytes(b"an earlier best model")
+    args = ["train", "--data", f"udacity:{udacity_dir}", "-o", str(out), "--model", "pilotnet",
+            "--epochs", "1", "--frame-batch", "8", "--val-fraction", "0.3"]
+    assert main(args) == 2
+    assert "holds best.pt of an earlier run" in capsys.readouterr().err
+    assert (out / "best.pt").read_bytes() == b"an earlier best model"
+    (out / "log.csv").write_text("epoch\n99\n")
+    assert main([*args, "--force"]) == 0  # starting over: replaced, and the old log is gone
+    assert load_checkpoint(out / "best.pt").kind == "pilotnet"
+    assert "99" not in (out / "log.csv").read_text().split()
