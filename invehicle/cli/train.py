@@ -126,6 +126,9 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--threads", type=threads, help="torch threads (default: all cores)")
     p.add_argument("--resume", nargs="?", const="auto", metavar="CKPT",
                    help="continue from CKPT (default OUT/last.pt) with the same options")
+    p.add_argument("--init", type=Path, metavar="CKPT",
+                   help="fine-tune: start from CKPT's network, weights and label statistics "
+                        "with this run's recipe and data (the model options are CKPT's)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
@@ -183,6 +186,11 @@ def run(args: argparse.Namespace) -> int:
     if resume is not None and args.force:
         raise ConfigError("--resume continues an earlier run and --force starts over; "
                           "give one of them")
+    if args.init is not None and resume is not None:
+        raise ConfigError("--init starts a new run from a checkpoint's weights and --resume "
+                          "continues an earlier run; give one of them")
+    if args.init is not None and not args.init.is_file():
+        raise ConfigError(f"--init {args.init}: no such checkpoint")
     prepare_out(args.out, resume=resume, force=args.force)
     req = TrainRequest(data=args.data, out=args.out, model=args.model, preset=args.preset,
                        ablation=args.ablation, feedback=args.feedback,
@@ -190,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
                        val_chunks=args.val_chunks, val_data=args.val_data,
                        temporal_subsample=args.temporal_subsample,
                        salient_deg=args.salient_deg, salient_neighbours=args.salient_neighbours,
-                       recipe=recipe, resume=resume)
+                       recipe=recipe, resume=resume, init=args.init)
     ddp = init_from_env()
     try:
         summary = train(req, ddp)

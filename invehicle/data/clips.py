@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 SOURCES = {
     "udacity": "invehicle.data.udacity:load_udacity",
     "drive": "invehicle.data.drives:load_drive",
+    "expert": "invehicle.data.drives:load_expert_drive",  # a drive with expert.csv labels
 }
 
 
@@ -38,6 +39,12 @@ class Sequence:
 
     ``camera_only``: the labels are a human's angles with no vehicle bus behind them (HMB_3),
     so at evaluation time no label may be fed to a model (autoregressive feedback only).
+
+    ``feedback``: the measured state [N, 3] a model with measured feedback is fed, where it is
+    not the label itself. With expert labels (``drive`` data loaded with ``labels="expert"``)
+    the label is what the expert would have steered, while the car fed back what the wheel
+    really did; feeding the expert's angle back would teach the network to copy its input.
+    None: the labels are the measured state (the usual case).
     """
 
     name: str
@@ -46,27 +53,42 @@ class Sequence:
     times_ns: np.ndarray
     camera_only: bool = False
     frames_dir: Path | None = None  # where <times_ns>.jpg lives (overlays need the originals)
+    feedback: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.frames)
 
+    @property
+    def fed_back(self) -> np.ndarray:
+        """What a measured-feedback model is fed: ``feedback``, or the labels."""
+        return self.labels if self.feedback is None else self.feedback
+
+    def rows(self, index) -> Sequence:
+        """The frames, labels, times and feedback at ``index`` (a slice or an index array)."""
+        return replace(self, frames=self.frames[index], labels=self.labels[index],
+                       times_ns=self.times_ns[index],
+                       feedback=None if self.feedback is None else self.feedback[index])
+
     def part(self, start: int, stop: int, suffix: str = "") -> Sequence:
-        return replace(self, name=self.name + suffix, frames=self.frames[start:stop],
-                       labels=self.labels[start:stop], times_ns=self.times_ns[start:stop])
+        return replace(self.rows(slice(start, stop)), name=self.name + suffix)
 
 
 @dataclass(frozen=True)
 class ClipBatch:
-    """``frames`` uint8 [B, T, H, W, 3]; ``labels`` [B, T, 3] SI; ``reset[b]``: new run."""
+    """``frames`` uint8 [B, T, H, W, 3]; ``labels`` [B, T, 3] SI; ``reset[b]``: new run;
+    ``feedback`` [B, T, 3]: what measured feedback feeds back (the labels unless the
+    sequences carry their own, see :class:`Sequence`)."""
 
     frames: np.ndarray
     labels: np.ndarray
     reset: np.ndarray
+    feedback: np.ndarray | None = None
 
 
 def load_data(spec: str, preprocess) -> list[Sequence]:
-    """``udacity:DIR`` or ``drive:DIR`` (DIR may be a glob); a bare DIR is recognised by its
-    files (drive.toml -> drive, labels.csv -> udacity)."""
+    """``udacity:DIR``, ``drive:DIR`` or ``expert:DIR`` (a drive labelled with its expert.csv;
+    DIR may be a glob); a bare DIR is recognised by its files (drive.toml -> drive, labels.csv
+    -> udacity)."""
     scheme, sep, rest = spec.partition(":")
     if not sep or scheme not in SOURCES:
         scheme, rest = _guess_scheme(spec), spec
@@ -135,8 +157,7 @@ def temporal_subsample(seqs: list[Sequence], every: int) -> list[Sequence]:
     """Keep every ``every``-th frame (the paper's "temporal 1/4 subsampling" is every=4)."""
     if every <= 1:
         return seqs
-    return [replace(s, frames=s.frames[::every], labels=s.labels[::every],
-                    times_ns=s.times_ns[::every]) for s in seqs]
+    return [s.rows(slice(None, None, every)) for s in seqs]
 
 
 def salient_only(seqs: list[Sequence], threshold_rad: float, neighbours: int,
@@ -163,10 +184,15 @@ def salient_only(seqs: list[Sequence], threshold_rad: float, neighbours: int,
 
 def mirrored(seq: Sequence) -> Sequence:
     """Left-right mirror: flipped frames, negated angle and torque (speed unchanged)."""
-    labels = seq.labels.copy()
-    labels[:, 1:] *= -1.0
+    def flip(values: np.ndarray | None) -> np.ndarray | None:
+        if values is None:
+            return None
+        out = values.copy()
+        out[:, 1:] *= -1.0
+        return out
+
     return replace(seq, name=seq.name + "[mirror]", frames=np.ascontiguousarray(
-        seq.frames[:, :, ::-1]), labels=labels)
+        seq.frames[:, :, ::-1]), labels=flip(seq.labels), feedback=flip(seq.feedback))
 
 
 def _windows(n: int, clip: int, stride: int, offset: int) -> list[int]:
@@ -201,4 +227,6 @@ def clip_streams(seqs: list[Sequence], clip: int, receptive: int, batch: int, ru
         items = [streams[b][t] for b in range(batch)]
         frames = np.stack([seqs[i].frames[s:s + clip] for i, s, _ in items])
         labels = np.stack([seqs[i].labels[s:s + clip] for i, s, _ in items])
-        yield ClipBatch(frames, labels, np.array([r for _, _, r in items]))
+        fed = (None if all(seqs[i].feedback is None for i, _, _ in items) else
+               np.stack([seqs[i].fed_back[s:s + clip] for i, s, _ in items]))
+        yield ClipBatch(frames, labels, np.array([r for _, _, r in items]), fed)

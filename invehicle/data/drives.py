@@ -11,6 +11,7 @@ captured at camera time ``t`` gets, per field, the latest accepted CAN value at 
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,8 @@ from ..errors import ConfigError, DataError
 from .clips import Sequence
 from .images import build_sequences
 
-__all__ = ["MAX_AGE_S", "load_drive", "drive_labels", "align_causal"]
+__all__ = ["MAX_AGE_S", "load_drive", "load_expert_drive", "drive_labels", "align_causal",
+           "expert_angles"]
 
 log = logging.getLogger(__name__)
 MAX_AGE_S = 0.25  # longer than every state message's timeout in the shipped profiles
@@ -77,6 +79,42 @@ def drive_labels(root: Path, times_ns: np.ndarray) -> np.ndarray:
         log.warning("%s: frames without a fresh CAN value: speed %d, torque %d, angle %d of %d",
                     root, *missing.tolist(), len(times_ns))
     return labels
+
+
+def expert_angles(root: Path, times_ns: np.ndarray) -> np.ndarray:
+    """The expert's steering-wheel angle (rad) for each frame at ``times_ns``, from the drive's
+    expert.csv (matched by capture time; NaN where the file has no row for a frame)."""
+    from .expert_labels import read_expert_labels
+
+    labels = read_expert_labels(root)
+    out = np.full(len(times_ns), np.nan)
+    order = np.argsort(labels.times_ns)
+    known, angles = labels.times_ns[order], labels.expert_rad[order]
+    hit = np.zeros(len(times_ns), bool)
+    if len(known):
+        idx = np.clip(np.searchsorted(known, times_ns), 0, len(known) - 1)
+        hit = known[idx] == times_ns
+        out[hit] = angles[idx[hit]]
+    if (~hit).any():
+        log.warning("%s: %d of %d frames have no expert label", root, int((~hit).sum()),
+                    len(times_ns))
+    return out
+
+
+def load_expert_drive(root: Path, preprocess) -> list[Sequence]:
+    """A drive labelled by the expert (``expert:DIR``): the angle to learn is the expert's
+    command at each frame; speed and torque stay the measured ones. The measured state is kept
+    as the sequence's ``feedback``: a measured-feedback model is fed what the wheel did, as in
+    the car, never the expert's answer."""
+    seqs = load_drive(root, preprocess)
+    out = []
+    for seq in seqs:
+        labels = seq.labels.copy()
+        labels[:, 2] = expert_angles(root, seq.times_ns)
+        if np.isnan(labels[:, 2]).all():
+            raise DataError(f"{root}: no frame of {seq.name} has an expert label")
+        out.append(replace(seq, labels=labels, feedback=seq.labels))
+    return out
 
 
 def load_drive(root: Path, preprocess) -> list[Sequence]:

@@ -8,7 +8,8 @@ Feedback at evaluation time:
   ground-truth value can reach the input (a test perturbs the labels and checks that the
   predictions do not move by a single bit).
 * ``measured``: the previous frame's measured state (the labels, which are the CAN state at
-  capture time) is fed back, as the runtime does with the Kalman state. On camera-only data
+  capture time, or ``Sequence.feedback`` where the labels are an expert's) is fed back, as
+  the runtime does with the Kalman state. On camera-only data
   (``Sequence.camera_only``, e.g. HMB_3) a measured-mode model runs autoregressively instead.
 The Hold baseline (previous true angle) is an oracle on camera-only data and is labelled so.
 """
@@ -55,8 +56,8 @@ def predict_sequence(m: ModelUnderTest, seq: Sequence) -> np.ndarray:
         return out
     r = model.config.receptive_frames
     state = model.initial_state(1)
-    std_labels = torch.as_tensor(np.nan_to_num(m.norm.standardise(seq.labels)))
-    valid = torch.as_tensor(np.isfinite(seq.labels[:, FIELDS.index("angle")]))
+    std_labels = torch.as_tensor(np.nan_to_num(m.norm.standardise(seq.fed_back)))
+    valid = torch.as_tensor(np.isfinite(seq.fed_back[:, FIELDS.index("angle")]))
     for first in range(r - 1, len(seq), _CHUNK):  # first predicted frame of the window
         last = min(first + _CHUNK, len(seq))
         clip = to_tensor(seq.frames[first - r + 1:last]).permute(1, 0, 2, 3)[None]
@@ -71,8 +72,10 @@ def predict_sequence(m: ModelUnderTest, seq: Sequence) -> np.ndarray:
 
 def baseline_predictions(seq: Sequence, train_mean: tuple[float, float, float]
                          ) -> dict[str, np.ndarray]:
-    """Zero, Mean (training mean) and Hold (previous true value) for every field."""
-    return {name: fn(seq.labels, train_mean) for name, fn in BASELINES.items()}
+    """Zero, Mean (training mean) and Hold (previous measured value) for every field. With
+    expert labels Hold holds the measured state (what a car has), not the expert's label."""
+    return {name: fn(seq.fed_back if name == "Hold" else seq.labels, train_mean)
+            for name, fn in BASELINES.items()}
 
 
 def rmse(pred: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float | None:

@@ -60,14 +60,17 @@ class TwoUnroll(nn.Module):
         self.aux_weight = aux_weight
         self.main = "ar" if model.config.feedback_mode == "autoregressive" else "gt"
 
-    def forward(self, clip: Tensor, target: Tensor, states: UnrollStates
+    def forward(self, clip: Tensor, target: Tensor, states: UnrollStates,
+                fed_back: Tensor | None = None
                 ) -> tuple[Tensor, dict[str, Tensor], UnrollStates]:
-        """``clip`` [B, 3, T, H, W]; ``target`` standardised labels [B, T, 3] (NaN missing)."""
+        """``clip`` [B, 3, T, H, W]; ``target`` standardised labels [B, T, 3] (NaN missing);
+        ``fed_back``: the standardised state the ground-truth unroll feeds back (default the
+        labels; the measured state where the labels are an expert's, see data.clips)."""
         m = self.model
         r = m.config.receptive_frames
         feats, conv_h, conv_c = m.features(clip, states.gt)
         predicted = target[:, r - 1:]
-        prev = target[:, r - 2:-1]
+        prev = (target if fed_back is None else fed_back)[:, r - 2:-1]
         prev_valid = torch.isfinite(prev[..., FIELDS.index("angle")])
         prev = torch.nan_to_num(prev)
         out_gt, h, c, y = m.steer(feats, states.gt, prev, prev_valid)

@@ -55,6 +55,7 @@ class TrainRequest:
     salient_neighbours: int = 10
     recipe: TrainConfig = field(default_factory=TrainConfig)
     resume: Path | None = None
+    init: Path | None = None  # start from this checkpoint's network, weights and statistics
 
 
 def build_model(req: TrainRequest) -> torch.nn.Module:
@@ -64,6 +65,8 @@ def build_model(req: TrainRequest) -> torch.nn.Module:
             raise ModelError(f"{req.resume}: no training state to resume from (a released "
                              "model?)")
         return build_checkpoint_model(ckpt).train()  # its weights fit its config
+    if req.init is not None:  # fine-tuning (DAgger's later rounds): its network, a new recipe
+        return build_checkpoint_model(load_checkpoint(req.init)).train()
     if req.model == "pilotnet":
         return PilotNet(PilotNetConfig(**{k: v for k, v in req.overrides.items()
                                           if k in ("crop_top", "crop_bottom", "dropout")}))
@@ -136,8 +139,8 @@ def train(req: TrainRequest, ddp: DDPContext | None = None) -> dict[str, Any]:
     model = build_model(req)
     train_seqs, val_seqs = load_split(req, model)
     norm = Normaliser.from_labels(np.concatenate([s.labels for s in train_seqs]))
-    if req.resume is not None:
-        norm = load_checkpoint(req.resume).norm
+    if req.resume is not None or req.init is not None:  # the output scale the weights fit
+        norm = load_checkpoint(req.resume or req.init).norm
     frames = sum(len(s) for s in train_seqs)
     log.info("train: %d frames in %d sequences, validate on %d frames", frames,
              len(train_seqs), sum(len(s) for s in val_seqs))

@@ -46,8 +46,9 @@ class ClipTask:
         lo = self.shard.rank * self.batch
         for b in clip_streams(seqs, cfg.clip_frames, cfg.receptive_frames,
                               self.batch * self.shard.world, self.run_windows, rng):
+            fed = b.labels if b.feedback is None else b.feedback
             yield (b.frames[lo:lo + self.batch], b.labels[lo:lo + self.batch],
-                   b.reset[lo:lo + self.batch])
+                   b.reset[lo:lo + self.batch], fed[lo:lo + self.batch])
 
     def count(self, seqs: list[Sequence]) -> int:
         """Batches per epoch (about: the start offsets are random)."""
@@ -57,14 +58,15 @@ class ClipTask:
         return clips // (self.batch * self.shard.world)
 
     def loss(self, module: nn.Module, batch: Any) -> tuple[Tensor, dict[str, float]]:
-        frames, labels, reset = batch
+        frames, labels, reset, fed = batch
         clip = to_tensor(frames).permute(0, 2, 1, 3, 4)  # [B, 3, T, H, W]
         target = torch.as_tensor(self.norm.standardise(labels))
+        fed_back = target if fed is labels else torch.as_tensor(self.norm.standardise(fed))
         if self.states is None:
             s = self.model.initial_state(clip.shape[0])
             self.states = UnrollStates(s, s)
         states = self.states.reset(torch.as_tensor(reset))
-        loss, parts, new_states = module(clip, target, states)
+        loss, parts, new_states = module(clip, target, states, fed_back)
         self.states = new_states.detach()
         main = parts["ar" if self.model.config.feedback_mode == "autoregressive" else "gt"]
         return loss, {"speed": float(main[0]), "torque": float(main[1]),
