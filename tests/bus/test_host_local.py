@@ -140,7 +140,9 @@ def test_full_rate_between_processes_leaves_no_trace_on_other_interfaces():
            f"the other interfaces, {after.get('lo', 0) - before.get('lo', 0)} on lo")
     assert sent["total"] >= frames
     assert got["lost"] == {"report": 0, "velocity": 0, "filler": 0}, got
-    assert all(n < 2000 for n in grown.values()), grown
+    # a leak puts every frame on an interface (>= the 20,000 frames sent); 2,000 is the margin
+    # the issue allows for unrelated traffic during the few seconds of the run
+    assert all(n < 2000 for n in grown.values()), (grown, sent["total"])
     assert after.get("lo", 0) - before.get("lo", 0) >= sent["total"]
 
 

@@ -124,12 +124,12 @@ def test_bus_errors_are_counted_and_flagged_not_raised(dbw, virtual_pair):
         assert reader.wait_for(lambda r: r.health().bus_errors >= 2, timeout=5)
         health = reader.health()
         assert "closed" in health.last_bus_error or "CanOperationError" in health.last_bus_error
-        started = time.monotonic()
-        count = health.bus_errors
+        started, count = time.monotonic(), health.bus_errors
         time.sleep(0.3)
-        # backed off: a failing bus does not spin the Notifier thread
-        assert reader.health().bus_errors - count < 0.3 / 0.01
-        assert time.monotonic() - started < 5
+        errors, waited = reader.health().bus_errors - count, time.monotonic() - started
+        # backed off: a failing bus does not spin the Notifier thread (fewer than one error per
+        # 10 ms of the window as measured, however long a loaded machine made the sleep)
+        assert errors < waited / 0.01, (errors, waited)
     finally:
         reader.stop()
 
@@ -205,7 +205,10 @@ def test_a_frame_processed_late_counts_as_old_from_its_receive_time(dbw):
 
     reader = VehicleReader(dbw)  # the wall clock, as on a live bus
     encoder = FrameEncoder(dbw.codec())
+    stamp = _time.time() - 8.0
     reader.on_message_received(encoder.frame("SteerReport1", _report(angle_deg=1.0),
-                                             timestamp=_time.time() - 8.0))
-    assert reader.field_age("angle") == pytest.approx(8.0, abs=0.5)
+                                             timestamp=stamp))
+    age = reader.field_age("angle")
+    # 8 s old when processed, plus however long this (loaded) process took since: measured
+    assert 8.0 - 1e-3 <= age <= _time.time() - stamp + 1e-3, age
     assert not reader.field_is_fresh("angle")

@@ -167,11 +167,17 @@ def test_timed_replay_of_the_real_log_is_drift_free_and_lossless(real_log, mcast
            f"receiver span error {(rx_span - log_span) * 1e3:+.2f} ms, player end error "
            f"{stats.end_error_s * 1e3:+.2f} ms, mean lateness {stats.mean_late_s * 1e3:.3f} ms, "
            f"max {stats.max_late_s * 1e3:.2f} ms, {stats.late_frames} frames > 1 ms late")
-    assert abs(rx_span - log_span) < 0.1
-    assert abs(stats.end_error_s) < 0.1
-    # Lateness is scheduling delay on a (possibly busy) 2-core machine, not drift; drift shows in
-    # the span and end errors above. The bound only catches a player that falls behind for good.
-    assert stats.mean_late_s < 0.05
+    # Lateness is scheduling delay on a (possibly busy) 2-core machine, not drift, and the
+    # player measures it: frame k leaves at its absolute deadline plus late_k, and the kernel
+    # stamps its receive time inside that send (loopback), so the receiver's span differs from
+    # the log's by the last frame's lateness less the first's, whatever the load. Drift (a
+    # schedule that is not the log's, sleeps that add up) or a player that under-reports its
+    # lateness fails; a late one does not.
+    eps = 0.002  # the clocks' bookkeeping: monotonic vs the kernel's receive time, microseconds
+    assert -stats.max_late_s - eps <= rx_span - log_span <= stats.end_error_s + eps, (
+        rx_span - log_span, stats.as_dict())
+    assert 0.0 <= stats.end_error_s <= stats.max_late_s and stats.mean_late_s <= stats.max_late_s
+    assert stats.wall_s == pytest.approx(log_span + stats.end_error_s, abs=1e-6)  # absolute deadlines
 
 
 def test_loop_over_a_real_file_reopens_it(tmp_path):

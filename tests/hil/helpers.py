@@ -189,6 +189,62 @@ class BusLog:
         return float(self.e2e_fail_t[idx[0]]) if idx.size else None
 
 
+# Slack between two readings of this host's clocks on either side of one system call (the
+# recorder's kernel receive time of a frame and the runtime's own clock around its send) and
+# for the microseconds the files keep: bookkeeping, not a tolerance for load.
+CLOCK_EPS_S = 0.002
+
+
+@dataclass
+class CommandLog:
+    """The commander's own record of its ticks (the run folder's commands.csv), in order.
+
+    ``t``: the CAN clock when the tick read its inputs (before the send); ``t_sent``: after the
+    send; ``lateness``: how late the tick woke after its deadline (s). Every time is Unix-epoch
+    seconds, as the recorder's kernel receive times are, so a frame on the bus lies in its
+    tick's ``[t, t_sent]``.
+    """
+
+    t: np.ndarray
+    t_sent: np.ndarray
+    lateness: np.ndarray
+    enable: np.ndarray
+    sent: np.ndarray
+
+    @classmethod
+    def read(cls, run_dir: Path) -> CommandLog:
+        from invehicle.runtime.report import read_table
+
+        table = read_table(Path(run_dir) / "commands.csv")
+        return cls(table["t"], table["t_sent"], table["lateness_ms"] / 1e3,
+                   table["enable"].astype(int), table["sent"].astype(bool))
+
+    @property
+    def work(self) -> np.ndarray:
+        """Each tick's own time from reading its inputs to the end of its send (s)."""
+        return self.t_sent - self.t
+
+    def row_of(self, t_bus: float) -> int | None:
+        """The tick whose frame the kernel stamped at ``t_bus`` (None if no tick explains it)."""
+        k = int(np.searchsorted(self.t, t_bus + CLOCK_EPS_S, side="right")) - 1
+        if k < 0 or not self.sent[k] or t_bus > self.t_sent[k] + CLOCK_EPS_S:
+            return None
+        return k
+
+    def grid_bound(self, k: int, period: float) -> float:
+        """The longest ``t[k] - t[k-1]`` the commander's own record explains, at any load.
+
+        Tick k starts at most one period plus its own lateness after tick k-1 (absolute
+        deadlines; a late tick restarts the grid from itself); whatever held it up between
+        waking and reading the clock also delays tick k+1 past its deadline by as much, less
+        a period and its own work. So ``t[k] - t[k-1] <= 2 * period + lateness[k] +
+        lateness[k+1] - work[k]``. The last row (stop's ENABLE=0, or the last tick before a
+        kill) has no next tick: the worst lateness of the run stands in for it.
+        """
+        after = self.lateness[k + 1] if k + 1 < len(self.t) else float(self.lateness.max())
+        return 2 * period + float(self.lateness[k] + after - self.work[k])
+
+
 def transitions(run_dir: Path) -> list[dict]:
     path = run_dir / "transitions.jsonl"
     if not path.is_file():

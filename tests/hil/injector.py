@@ -1,6 +1,6 @@
 """Bus faults from outside, as their own process (run by test_faults.py; not collected).
 
-    python tests/hil/injector.py BUS MODE SECONDS OUT.json
+    python tests/hil/injector.py BUS MODE SECONDS OUT.json [--on-sigusr1]
 
 * ``bad_crc``: after every genuine SteerReport1 (the plant's, recognised by its valid CRC and
   new payload), six copies with the payload changed and the CRC left as it was;
@@ -12,13 +12,15 @@
   batches at absolute deadlines, so that with the plant's 150 frames/s the bus carries
   7,407 frames/s, 100% of a 1 Mbit/s bus.
 
-Prints READY once the bus is open; writes what it did (counts, first/last injection times,
-Unix-epoch seconds) to OUT.json.
+Prints READY once the bus is open; with ``--on-sigusr1`` it then waits for SIGUSR1 before it
+starts (so the test picks the moment, however long a loaded machine took to start python);
+writes what it did (counts, first/last injection times, Unix-epoch seconds) to OUT.json.
 """
 
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 
@@ -37,10 +39,15 @@ FLOOD_IDS = range(0x300, 0x380)
 
 def main(argv: list[str]) -> int:
     bus_spec, mode, seconds, out = argv[0], argv[1], float(argv[2]), argv[3]
+    go = "--on-sigusr1" in argv[4:]
+    if go:  # blocked before READY: a signal sent at once is kept for sigwait, not fatal
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGUSR1})
     request_realtime()
     bus = open_bus(bus_spec)
     print("READY", flush=True)
     try:
+        if go:
+            signal.sigwait({signal.SIGUSR1})
         stats = flood(bus, seconds) if mode == "flood" else burst(bus, mode, seconds)
     finally:
         bus.shutdown()

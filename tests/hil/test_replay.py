@@ -3,10 +3,15 @@
 Three processes on a real multi-process bus: ``sim generate`` writes a 20 s drive (seed 1301,
 never trained on), ``invehicle run --engage auto`` listens, ``invehicle replay DRIVE`` plays
 its can.log and frames re-timed to now. The runtime must take it for a live car (it engages:
-every input fresh), and its final summary must report the RMSE of its predictions against
-the recorded human angle; the figure is checked against an independent computation from the
-drive itself (the drive's own CAN log, sample-and-hold at each frame's original capture time,
-mapped back through the shift the replay reports).
+every input fresh; when it disengages, only because an input was late, which a loaded machine
+may cause, or for the recorded human's hand on the wheel, never for an E2E, bus or model
+fault), account for every frame the replay
+published (received, in order, or counted as dropped by the newest-only camera stream or as
+late by the aligner: how many depends on the machine's load and is reported), and its final
+summary must report the RMSE of its predictions against the recorded human angle; the figure
+is checked against an independent computation from the drive itself (the drive's own CAN
+log, sample-and-hold at each frame's original capture time, mapped back through the shift
+the replay reports).
 """
 
 from __future__ import annotations
@@ -51,22 +56,41 @@ def replay(tmp_path_factory, checkpoint):
         procs.close()
 
 
+# why a live car may stop being steered here: an input made late (by a loaded machine), or the
+# recorded human's own hand on the wheel; never an E2E, bus or model fault
+ALLOWED_EXITS = {"state_stale", "camera_timeout", "prediction_timeout", "driver_torque",
+                 "driver_override"}
+
+
 def test_the_runtime_takes_the_replay_for_a_live_car(replay):
     assert replay["played"].returncode == 0, replay["played"].stderr
     assert replay["rc"] == 0, replay["procs"].tail("runtime")
     s = json.loads((replay["run"] / "summary.json").read_text())
-    assert s["final"] and s["engaged_s"] > 10.0, s["faults"]  # of 20 s
-    assert s["sync"].get("late", 0) <= 5 and s["frames"]["frames_received"] >= 380
+    published = int(re.search(r"and (\d+) camera frames", replay["played"].stderr)[1])
+    received, sync, camera = s["frames"]["frames_received"], s["sync"], s["camera"]
+    seqs = read_table(replay["run"] / "frames.csv")["seq"]
+    note(f"replay as a live car: engaged {s['engaged_s']:.1f} s of {s['duration_s']:.1f}; "
+         f"{received} of {published} frames received, {camera.get('dropped', 0)} dropped by "
+         f"the newest-only stream, {sync.get('late', 0)} late; exits {s['faults']}")
+    assert s["final"] and s["engaged_s"] > 0.0, s["faults"]
+    assert set(s["faults"]) <= ALLOWED_EXITS, s["faults"]
+    # every published frame between the first and the last the runtime got is accounted for
+    assert 0 < received == camera["received"] <= published, (received, camera, published)
+    assert np.all(np.diff(seqs) > 0) and len(seqs) <= received, "frames out of order"
+    assert received + camera["dropped"] == seqs[-1] - seqs[0] + 1, (camera, seqs[0], seqs[-1])
+    assert received == sum(sync.get(k, 0) for k in ("aligned", "late", "duplicate",
+                                                     "out_of_order", "future")), sync
 
 
 def test_rmse_against_the_human_angle_matches_the_drive(replay):
     s = json.loads((replay["run"] / "summary.json").read_text())
     rmse = s["angle_vs_bus"]["prediction"]
-    assert rmse["n"] >= 350 and math.isfinite(rmse["rmse_rad"])
     shift = float(re.search(r"drive moved by ([-+]\d+\.\d+) s", replay["played"].stderr)[1])
     t_can, angle = _drive_angles(replay["drive"])
     frames = read_table(replay["run"] / "frames.csv")
     ok = np.isfinite(frames["pred_angle"])
+    # the summary's figure is over the run folder's predictions (those with a bus angle)
+    assert 0 < rmse["n"] <= int(ok.sum()) and math.isfinite(rmse["rmse_rad"]), (rmse, ok.sum())
     original = frames["t_frame"][ok] - shift  # back on the drive's own clock
     idx = np.searchsorted(t_can, original, side="right") - 1
     truth = angle[np.clip(idx, 0, None)]

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from invehicle.camera import SOURCES, open_camera, parse_camera_spec
+from invehicle.camera import pacing as camera_pacing
 from invehicle.camera import registry as camera_registry
 from invehicle.camera.folder import FolderSink, FolderSource
 from invehicle.camera.frame import CameraSource, Frame
@@ -85,26 +86,53 @@ def test_corrupt_truncated_and_misnamed_files_are_counted_not_fatal(
     assert any("not named <capture_ns>.jpg" in m for m in lines)
 
 
-def test_folder_realtime_pacing_follows_capture_times(tmp_path: Path) -> None:
+class FakeTime:
+    """A clock the pacer sleeps on: ``sleep`` advances it, plus ``oversleep`` (a loaded
+    machine waking late), so pacing is checked exactly, whatever this machine's load."""
+
+    def __init__(self, oversleep: float = 0.0) -> None:
+        self.now, self.oversleep, self.sleeps = 1000.0, oversleep, []
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+        self.now += max(seconds, 0.0) + self.oversleep
+
+
+def test_folder_realtime_pacing_follows_capture_times(tmp_path: Path, monkeypatch) -> None:
     sink = FolderSink(tmp_path / "f")
     for frame in synthetic_frames(6):  # 50 ms apart: 250 ms of video
         sink.write(frame)
+    fake = FakeTime(oversleep=0.02)  # every sleep ends 20 ms late
+    monkeypatch.setattr(camera_pacing, "time", fake)
     fast = FolderSource(tmp_path / "f")
-    t0 = time.monotonic()
     assert len([fast.read() for _ in range(6)]) == 6
-    assert time.monotonic() - t0 < 0.2
+    assert fake.sleeps == []  # not realtime: never waits
     for speed, expected in ((1.0, 0.25), (2.0, 0.125)):
         source = open_camera(f"folder:{tmp_path / 'f'},realtime=true,speed={speed}")
-        t0 = time.monotonic()
-        stamps = []
+        t0, stamps = fake.now, []
         while source.read() is not None:
-            stamps.append(time.monotonic() - t0)
+            stamps.append(fake.now - t0)
         assert len(stamps) == 6
-        assert expected - 0.01 <= stamps[-1] < expected + 0.15
+        # absolute deadlines: each frame at its capture offset / speed, late by one oversleep,
+        # never by the sum of them (relative sleeps would end 5 x 20 ms late)
+        assert stamps == pytest.approx([0.0] + [k * 0.05 / speed + 0.02 for k in range(1, 6)])
+        assert stamps[-1] == pytest.approx(expected + 0.02)
     source = FolderSource(tmp_path / "f", realtime=True)
     assert source.read(timeout=0.0) is not None  # the first frame anchors the clock
     assert source.read(timeout=0.005) is None  # the next is due in 50 ms
     assert source.read(timeout=1.0).seq == 1
+    monkeypatch.undo()
+    # and on the real clock: never early (a lower bound holds at any load), the time reported
+    source = open_camera(f"folder:{tmp_path / 'f'},realtime=true,speed=2.0")
+    t0, stamps = time.monotonic(), []
+    while source.read() is not None:
+        stamps.append(time.monotonic() - t0)
+    print(f"real clock, speed 2: frames at {[round(x, 3) for x in stamps]} s")
+    assert len(stamps) == 6
+    assert all(stamp >= k * 0.025 - 1e-3 for k, stamp in enumerate(stamps)), stamps
 
 
 def test_sink_round_trip_is_atomic_and_lossy_within_jpeg_error(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -60,15 +61,21 @@ def test_live_mode_is_causal_with_the_clock_offset() -> None:
     assert aligner.stats() == {"aligned": 1}
 
 
-def test_live_mode_predicts_forward_without_waiting() -> None:
+def test_live_mode_predicts_forward_without_waiting(monkeypatch) -> None:
     samples = can_samples(1.0)
     est = fed(samples)
     last = est.time
     aligner = FrameStateAligner(est, offset_s=0.0)
     t_frame = last + 0.04  # the newest CAN sample is 40 ms older than the frame
-    t0 = time.perf_counter()
+
+    def no_waiting(*_args, **_kwargs):
+        raise AssertionError("the live aligner waited")
+    # "without waiting" checked as such, not on the wall clock: every way to wait raises
+    for owner, name in ((time, "sleep"), (threading.Event, "wait"), (threading.Condition, "wait"),
+                        (threading.Condition, "wait_for")):
+        monkeypatch.setattr(owner, name, no_waiting)
     aligned = aligner.align(frame_at(t_frame), now=t_frame + 0.01)
-    assert time.perf_counter() - t0 < 0.01
+    monkeypatch.undo()
     s = aligned.state
     assert s.t == pytest.approx(t_frame) and s.age["angle"] == pytest.approx(0.04, abs=1e-6)
     at_last = est.state_at(last)

@@ -37,7 +37,8 @@ def main(argv: list[str]) -> int:
     steer = Controller(ControllerConfig(seed=int(seed)), bus, truth)
     enc = FrameEncoder(profile.codec())
     report = profile.db.get_message_by_name("SteerReport1")
-    seen = {name: 0 for name in FLAGS} | {"override_torque": 0, "sent": 0}
+    seen = {name: 0 for name in FLAGS} | {"override_torque": 0, "sent": 0,
+                                          "sent_by_phase": {p: 0 for _, p in PHASES}}
     record = stuck = None
     try:
         while record is None:  # wait for the plant
@@ -59,6 +60,7 @@ def main(argv: list[str]) -> int:
             if phase != "quiet":
                 bus.send(msg)
                 seen["sent"] += 1
+                seen["sent_by_phase"][phase] += 1
             _listen(bus, report, profile.override_torque or 2.0, seen, time.time() + 0.02)
     finally:
         truth.close()

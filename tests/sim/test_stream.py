@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import numpy as np
@@ -87,8 +88,10 @@ def test_conflate_keeps_the_newest_and_counts_drops(tmp_path):
         last = sub.read(timeout=2.0)
     finally:
         sub.close()
+    # how many were dropped depends on how soon this process read the first (its load):
+    # what must hold is the accounting, and that there was something to drop
     assert last is not None and last.seq == 59
-    assert sub.dropped >= 40 and sub.dropped == 59 - first.seq - 1
+    assert sub.dropped == 59 - first.seq - 1 >= 1, (first.seq, sub.dropped)
 
 
 def test_malformed_messages_are_counted_not_raised(tmp_path):
@@ -104,10 +107,10 @@ def test_malformed_messages_are_counted_not_raised(tmp_path):
         pub.publish_payload(BASE_NS, 1, 160, 120, b"\x00" * 10, encoding=0)  # wrong length
         pub.publish_payload(BASE_NS, 2, 160, 120, b"not a jpeg", encoding=1)
         assert sub.read(timeout=0.5) is None
-        assert sub.malformed == 3
         pub.publish(Frame(BASE_NS, np.full((120, 160, 3), 7, np.uint8), 3))
         frame = sub.read(timeout=2.0)
         assert frame is not None and frame.seq == 3 and int(frame.image[0, 0, 0]) == 7
+        assert sub.malformed == 3  # all three came before the good one, however slowly
     finally:
         sub.close()
         pub.close()
@@ -121,12 +124,28 @@ def test_bad_specs_are_one_line_config_errors(spec):
 
 
 def test_timeout_returns_none(tmp_path):
+    """read(timeout) waits about that long and no longer: it returns before a timer of five
+    times the timeout, started with it in this process, fires (relative, so a loaded machine
+    that is slow to run both cannot fail it; a read that waited for ever, or 5x, does)."""
     sub = FrameSubscriber(f"zmq:ipc://{tmp_path}/nobody.sock")
-    try:
+    done = threading.Event()
+    result: dict = {}
+
+    def read() -> None:
         t0 = time.monotonic()
-        assert sub.read(timeout=0.2) is None
-        assert 0.15 < time.monotonic() - t0 < 1.0
+        result["frame"] = sub.read(timeout=0.2)
+        result["waited"] = time.monotonic() - t0
+        done.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    try:
+        reader.start()
+        assert done.wait(5 * 0.2), "read(timeout=0.2) still waiting after 1 s"
+        reader.join()
+        assert result["frame"] is None
+        assert result["waited"] >= 0.15, result  # it did wait
     finally:
+        reader.join(10)
         sub.close()
 
 

@@ -12,9 +12,9 @@ Three cases, decided once per session:
 * neither: the tests skip with a one-line reason.
 
 ``INVEHICLE_VCAN_VM=off`` forces the skip. Inside the VM the runner sets ``VCANVM_GUEST=1``.
-Knobs: ``INVEHICLE_VCAN_VM_TIMEOUT`` (s, default 900) bounds the whole VM group: past it the VM
+Knobs: ``INVEHICLE_VCAN_VM_TIMEOUT`` (s, default 1800) bounds the whole VM group: past it the VM
 is killed and every test without a result fails saying so; ``INVEHICLE_VCAN_TEST_TIMEOUT``
-(s, default 300) is the per-test timeout inside the guest; ``INVEHICLE_VCAN_IFACE`` names
+(s, default 600) is the per-test timeout inside the guest; ``INVEHICLE_VCAN_IFACE`` names
 another interface than vcan0.
 
 The session folder (``.pytest_vcan/session-<pid>/``, git-ignored) holds the inputs built on the
@@ -38,7 +38,7 @@ import pytest
 from _pytest.reports import TestReport
 
 from .assets import BUILDERS, AssetUnavailable, build
-from .loop import ClosedLoop, checkpoint
+from .loop import DEADLINE_ENV, ClosedLoop, checkpoint
 
 IFACE = os.environ.get("INVEHICLE_VCAN_IFACE", "vcan0")
 LOOP_IFACE = os.environ.get("INVEHICLE_VCAN_LOOP_IFACE", "vcan1")  # the closed loop's own bus
@@ -46,8 +46,11 @@ REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
 WORK = REPO / ".pytest_vcan"
 SESSION_ENV = "INVEHICLE_VCAN_SESSION"
-VM_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_VM_TIMEOUT", "900"))
-TEST_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_TEST_TIMEOUT", "300"))
+# Backstops against a hung VM or test, not timing requirements: the emulated guest runs as
+# slowly as the host's load makes it (the group took 730-920 s at host load 3-8 and 1,330 s
+# with two busy loops on the 2-core host, past the earlier 900 s), so they are set well above.
+VM_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_VM_TIMEOUT", "1800"))
+TEST_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_TEST_TIMEOUT", "600"))
 IN_GUEST = os.environ.get("VCANVM_GUEST") == "1"
 _KEEP_FAILED = 3  # failed session folders kept for inspection; older ones are pruned
 
@@ -131,6 +134,9 @@ class VmGroup:
         env = {**os.environ, SESSION_ENV: str(SESSION), "VCANVM_RW": str(SESSION),
                "VCANVM_IFACES": f"{IFACE} {LOOP_IFACE}",
                "VCANVM_TIMEOUT": str(VM_TIMEOUT_S), "VCANVM_QUIET": "1",
+               # when the VM will be killed (Unix epoch; the guest's clock follows the host's):
+               # the closed loop waits for the runtime's start-up as long as the group allows
+               DEADLINE_ENV: str(time.time() + VM_TIMEOUT_S),
                "PYTHONDONTWRITEBYTECODE": "1"}
         # plugins the group does not use cost seconds each at the guest's emulated speed
         cmd = [str(_runner()), sys.executable, "-m", "pytest", "-q", "-rN",

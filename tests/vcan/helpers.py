@@ -26,22 +26,18 @@ from invehicle.bus.logio import LogReader
 
 __all__ = ["raw_sockets", "Proc", "spawn", "start_listening", "invehicle", "run", "Frame", "read_frames",
            "frame_keys", "first_mismatch", "timing", "timing_text", "SOCKET_WAIT_S",
-           "TOLERANCE", "check_timing", "cantools_line", "cantools_signals"]
+           "CLOCK_EPS_S", "replay_summary", "check_player_timing", "check_within_lifetime",
+           "Ticks", "commander_ticks", "check_commander_gaps", "cantools_line",
+           "cantools_signals"]
 
 SOCKET_WAIT_S = 180.0  # a Python CLI starts in 5-30 s in the emulated guest, depending on load
 _RCVLISTS = Path("/proc/net/can")
-# Timing tolerances of played logs, as (drift, p50, p99) in seconds (see :func:`timing`), for
-# the two players in the emulated guest; the figures measured there, with the 2-core host at
-# load average 1-8 (2026-12-12), are in the comments and in docs/vcan.md. Both players schedule
-# on absolute deadlines, so they do not drift even when single frames are late. Single frames
-# wait whenever the host preempts the guest's vCPU (up to ~0.3 s here). invehicle replay
-# parses and sends in Python at 300-1,200 frames/s flat out in the guest, so its frames run
-# late in bursts where canplayer's do not; on real hardware both are within milliseconds
-# (tests/bus/test_replay.py measures the player's drift precisely, on the host).
-TOLERANCE = {
-    "canplayer": (0.10, 0.05, 0.50),  # measured: p50 0.3-5 ms, p99 4-190 ms
-    "invehicle replay": (1.00, 0.25, 2.00),  # at speed 0.1: p50 4-165 ms, p99 29-525 ms
-}
+# Slack between two readings of the guest's clocks taken on either side of one system call (a
+# kernel receive timestamp, CLOCK_REALTIME, and a process's own clock around the send), and for
+# the microseconds the logs keep: the clocks' bookkeeping, not a tolerance for load. Timing is
+# otherwise judged only against what the same run measured (see check_player_timing and
+# check_commander_gaps); the absolute figures are reported, and docs/vcan.md lists them.
+CLOCK_EPS_S = 0.002
 
 
 def raw_sockets(iface: str) -> set[str]:
@@ -215,7 +211,8 @@ def timing(sent: Sequence[Frame], got: Sequence[Frame], speed: float = 1.0) -> d
     how early (negative) or late each frame was against the typical one. ``drift`` is the
     drift: the median offset of the last 5% of frames less that of the first 5% (a median, so
     one frame held up by the host does not count as drift); ``p50``/``p99``/``max`` describe
-    |offset|.
+    |offset|; ``end`` is the last frame's raw offset: how much longer (positive) the received
+    timeline is than the logged one played at ``speed``.
     """
     assert len(sent) == len(got) and sent
     t0, r0 = sent[0].t, got[0].t
@@ -227,7 +224,7 @@ def timing(sent: Sequence[Frame], got: Sequence[Frame], speed: float = 1.0) -> d
     return {"drift": statistics.median(offsets[-edge:]) - statistics.median(offsets[:edge]),
             "p50": statistics.median(magnitude),
             "p99": magnitude[int(0.99 * (len(magnitude) - 1))], "max": magnitude[-1],
-            "log_span": sent[-1].t - t0, "bus_span": got[-1].t - r0}
+            "end": raw[-1], "log_span": sent[-1].t - t0, "bus_span": got[-1].t - r0}
 
 
 def timing_text(t: dict[str, float]) -> str:
@@ -236,12 +233,121 @@ def timing_text(t: dict[str, float]) -> str:
             f"p99 {t['p99'] * 1e3:.1f} ms, max {t['max'] * 1e3:.1f} ms")
 
 
-def check_timing(player: str, t: dict[str, float]) -> None:
-    """Fail unless :func:`timing`'s figures are within ``player``'s :data:`TOLERANCE`."""
-    span, p50, p99 = TOLERANCE[player]
-    assert abs(t["drift"]) <= span, f"{player}: drift beyond {span} s: {t}"
-    assert t["p50"] <= p50, f"{player}: median offset beyond {p50} s: {t}"
-    assert t["p99"] <= p99, f"{player}: 99th-percentile offset beyond {p99} s: {t}"
+_REPLAYED = re.compile(r"replayed (?P<sent>\d+) frames .*; end error (?P<end>[-+]?[\d.]+) ms, "
+                       r"max lateness (?P<late>[-+]?[\d.]+) ms")
+
+
+def replay_summary(stderr: str) -> dict[str, float]:
+    """``invehicle replay``'s own account of its timing (its last stderr line): frames sent,
+    the last frame's lateness (``end_error_s``) and the largest (``max_late_s``), in seconds."""
+    match = _REPLAYED.search(stderr)
+    assert match, f"no summary line from invehicle replay: {stderr[-2000:]}"
+    return {"sent": int(match["sent"]), "end_error_s": float(match["end"]) / 1e3,
+            "max_late_s": float(match["late"]) / 1e3}
+
+
+def check_player_timing(player: str, t: dict[str, float], max_late_s: float,
+                        end_error_s: float) -> None:
+    """Fail unless the received timeline is what the player's own lateness explains.
+
+    The player sends frame k at its absolute deadline ``start + (ts_k - ts_0) / speed`` or
+    later, ``late_k`` late, and measures that (``max_late_s``: the largest; ``end_error_s``:
+    the last frame's). The kernel stamps the receive time inside the player's send call, so
+    frame k's receive time less its deadline lies in ``[0, late_k]``: whatever the load,
+    every offset of :func:`timing` from the median, and so the drift, is within
+    ``max_late_s``, and the last frame's raw offset within ``[-max_late_s, end_error_s]``.
+    A player whose schedule is not the log's (a wrong speed, sleeps that add up), which
+    under-reports its lateness, or a capture whose times are not the bus's, fails here; a
+    player that is merely late, because the guest was starved, does not.
+    """
+    eps = CLOCK_EPS_S
+    assert t["max"] <= max_late_s + eps, (
+        f"{player}: a frame {t['max']:.3f} s off the logged timeline, more than its own "
+        f"largest lateness {max_late_s:.3f} s explains: {t}")
+    assert abs(t["drift"]) <= max_late_s + eps, (
+        f"{player}: drift {t['drift']:+.3f} s beyond its largest lateness {max_late_s:.3f} s: {t}")
+    assert -max_late_s - eps <= t["end"] <= end_error_s + eps, (
+        f"{player}: the received timeline ends {t['end']:+.3f} s off the logged one; its own "
+        f"end error is {end_error_s:+.3f} s (largest lateness {max_late_s:.3f} s): {t}")
+
+
+def check_within_lifetime(player: str, t: dict[str, float], lifetime_s: float) -> None:
+    """Fail unless the captured timeline fits in the player's lifetime (start to exit, timed
+    around it): the receive times are the kernel's, taken while the player sent. For a player
+    that reports no lateness of its own (canplayer), this is what the run can check of its
+    timing; the offsets are reported."""
+    assert 0.0 <= t["bus_span"] <= lifetime_s + CLOCK_EPS_S, (
+        f"{player}: the capture spans {t['bus_span']:.3f} s, but the player ran only "
+        f"{lifetime_s:.3f} s: {t}")
+
+
+@dataclass(frozen=True)
+class Ticks:
+    """The commander's own record of its ticks (a run folder's commands.csv), in order.
+
+    ``t``: the CAN clock when the tick read its inputs (before the send); ``t_sent``: after the
+    send; ``lateness``: how late the tick woke after its deadline (s); ``sent``: the frame went
+    out. The last row is ``Commander.stop``'s final ENABLE=0, not a tick.
+    """
+
+    t: list[float]
+    t_sent: list[float]
+    lateness: list[float]
+    sent: list[bool]
+    enable: list[int]
+
+
+def commander_ticks(run_dir: Path) -> Ticks:
+    from invehicle.runtime.report import read_table
+
+    table = read_table(Path(run_dir) / "commands.csv")
+    assert table.rows and table.torn == 0, f"{run_dir}/commands.csv: {table.rows} rows, " \
+                                           f"{table.torn} torn"
+    return Ticks([float(x) for x in table["t"]], [float(x) for x in table["t_sent"]],
+                 [float(x) / 1e3 for x in table["lateness_ms"]],
+                 [bool(x) for x in table["sent"]], [int(x) for x in table["enable"]])
+
+
+def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) -> dict[str, float]:
+    """Fail unless every command on the bus, and every gap between two, is what the
+    commander's own record of the same run explains; returns figures for the summary.
+
+    ``bus_t``: kernel receive times of every command the commander sent, in order (one per
+    ``ticks`` row that was sent). Each must lie in its tick's ``[t, t_sent]`` (the kernel
+    stamps the frame inside the send). Tick k starts at most one period plus its own lateness
+    after tick k-1 (absolute deadlines; a late tick restarts the grid from itself); whatever
+    held it up between waking and reading the clock also delays tick k+1 past its deadline,
+    so ``t_k - t_(k-1) <= 2 * period + lateness_k + lateness_(k+1) - (t_sent_k - t_k)``, at
+    any load. The final row (stop's ENABLE=0) has no next tick: the two delays stop cannot
+    time (waking the thread, joining it) are taken as no longer than the worst lateness the
+    commander measured. A commander that went silent without its own lateness showing it (a
+    hung or dead thread, frames the kernel never carried) fails.
+    """
+    sent = [k for k, ok in enumerate(ticks.sent) if ok]
+    assert len(bus_t) == len(sent), f"{len(bus_t)} commands on the bus, {len(sent)} sent"
+    eps = CLOCK_EPS_S
+    for i, k in enumerate(sent):
+        assert ticks.t[k] - eps <= bus_t[i] <= ticks.t_sent[k] + eps, (
+            f"command {i} on the bus at {bus_t[i]:.6f} outside its tick's "
+            f"[{ticks.t[k]:.6f}, {ticks.t_sent[k]:.6f}]")
+    n = len(ticks.t)
+    late, worst = ticks.lateness, max(ticks.lateness)
+    excess = -float("inf")
+    for k in range(1, n):
+        if k < n - 1:  # a tick: the tick after it (if it ran) shows what held this one up
+            after = late[k + 1] if k < n - 2 else worst
+            bound = 2 * period + late[k] + after - (ticks.t_sent[k] - ticks.t[k])
+        else:  # stop's final frame
+            after = worst
+            bound = 2 * period + 2 * worst
+        gap = ticks.t[k] - ticks.t[k - 1]
+        excess = max(excess, gap - bound)
+        assert gap <= bound + eps, (
+            f"the commander was silent {gap:.3f} s before row {k} of {n}; its own record "
+            f"explains {bound:.3f} s (lateness {late[k]:.3f} s, then {after:.3f} s)")
+    gaps = [b - a for a, b in zip(bus_t, bus_t[1:], strict=False)]
+    return {"max_gap_s": max(gaps) if gaps else 0.0, "max_lateness_s": worst,
+            "margin_s": -excess}
 
 
 _CANTOOLS = re.compile(r"^\((?P<t>[\d.]+)\)\s+\S+\s+(?P<wire>\S+)(?:\s+[RT])?\s+::\s+"

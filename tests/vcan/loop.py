@@ -18,6 +18,7 @@ the capture on its stdin at the end.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -28,13 +29,27 @@ from invehicle.paths import dbc_dir, models_dir
 
 from .helpers import Proc, invehicle, raw_sockets, spawn
 
-__all__ = ["ClosedLoop", "RUN_S", "checkpoint", "CMD_ID"]
+__all__ = ["ClosedLoop", "RUN_S", "checkpoint", "CMD_ID", "DEADLINE_ENV"]
 
 RUN_S = 12.0  # seconds of loop after the runtime reports its run folder
-READY_S = 420.0  # the runtime's start-up in the emulated guest: torch, the model, the bus
+# The runtime's start-up in the emulated guest (torch, the model, the bus) took 80-250 s, and
+# takes as long as the host's load makes it: inside the VM it is waited for until the group's
+# own deadline (the VM timeout, INVEHICLE_VCAN_VM_TIMEOUT) less what the loop and the tests
+# need after it; READY_S is the least wait, and the wait where no deadline is known.
+READY_S = 420.0
+AFTER_S = 120.0  # the loop's RUN_S, stopping it, and the closed-loop test's own checks
+DEADLINE_ENV = "INVEHICLE_VCAN_DEADLINE"  # Unix epoch, set by conftest for the VM group
 CMD_ID = 0x210  # SteerCmd
 _NO_PLOT = ("import runpy, sys; sys.modules['matplotlib'] = None; "
             "runpy.run_module('cantools', run_name='__main__', alter_sys=True)")
+
+
+def ready_wait_s() -> float:
+    """How long to wait for the runtime's start-up (see :data:`READY_S`)."""
+    deadline = os.environ.get(DEADLINE_ENV)
+    if not deadline:
+        return READY_S
+    return max(READY_S, float(deadline) - time.time() - AFTER_S)
 
 
 def checkpoint() -> Path | None:
@@ -69,12 +84,14 @@ class ClosedLoop:
         self.procs["candump"] = spawn("steercmd.log", [
             "candump", "-L", "-r", str(8 << 20), f"{self.iface},{CMD_ID:03X}:7FF"], self.folder)
         self._wait_sockets(before, 1, 120)
+        self.ready_wait = ready_wait_s()
+        lifetime = str(round(self.ready_wait + 300))  # a backstop; the thread stops them
         self.procs["runtime"] = spawn("runtime", invehicle(
             "run", "--bus", bus, "--camera", self.camera, "--checkpoint", str(self.model),
             "--engage", "auto", "--kernel-filters", "--out", str(self.run_dir),
-            "--duration", str(READY_S + 300)), self.folder)
+            "--duration", lifetime), self.folder)
         self.procs["plant"] = spawn("plant", invehicle(
-            "sim", "run", "--bus", bus, "--seed", "7", "--duration", str(READY_S + 300),
+            "sim", "run", "--bus", bus, "--seed", "7", "--duration", lifetime,
             "--report", str(self.folder / "plant.json")), self.folder)
         self.started = time.monotonic()
         self._thread.start()
@@ -89,14 +106,15 @@ class ClosedLoop:
     def _drive(self) -> None:
         try:
             runtime = self.procs["runtime"]
-            deadline = self.started + READY_S
+            deadline = self.started + self.ready_wait
             while "run folder" not in runtime.err():
                 for name in ("runtime", "plant"):
                     if self.procs[name].popen.poll() is not None:
                         raise RuntimeError(f"{name} exited {self.procs[name].popen.returncode}:"
                                            f" {self.procs[name].err()[-2000:]}")
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"the runtime was not up after {READY_S:.0f} s")
+                    raise RuntimeError(f"the runtime was not up after {self.ready_wait:.0f} s "
+                                       f"(what the VM group's timeout left for it)")
                 time.sleep(0.5)
             self.ready_after = time.monotonic() - self.started
             time.sleep(RUN_S)

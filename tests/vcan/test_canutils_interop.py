@@ -33,7 +33,7 @@ from .helpers import (
     Proc,
     cantools_line,
     cantools_signals,
-    check_timing,
+    check_within_lifetime,
     first_mismatch,
     invehicle,
     read_frames,
@@ -131,7 +131,9 @@ def test_canplayer_plays_the_generated_drive_and_candump_captures_it_exactly(
         f"by candump in order; {timing_text(t)}; canplayer took {playback.canplayer_s:.1f} s, "
         f"the readers (candump, invehicle dump, invehicle record) were done "
         f"{playback.behind_s:.1f} s after it"))
-    check_timing("canplayer", t)
+    # canplayer measures no lateness of its own: its offsets are reported (docs/vcan.md), and
+    # what this run can check of its timing is that the capture fits in its lifetime
+    check_within_lifetime("canplayer", t, playback.canplayer_s)
 
 
 def test_invehicle_dump_decodes_the_drive_live_with_zero_rejections(playback):

@@ -13,8 +13,12 @@ throughout, the last frame included.
 Not judged: the 50 Hz, nor that the runtime read every frame. Beside the other tests the
 emulated guest starves both processes (the plant reported 13-35 s of stalls, the runtime a
 command jitter p99 of 40-300 ms and 10-42 commands/s, and it read a fraction of the plant's
-frames), so the rate is reported and only required to show a live commander; the runtime's
-timing and losslessness are measured where they mean something, by tests/hil on the host.
+frames), so the rate is reported, not required. What is required of the timing holds at any
+speed: every command the runtime counted as sent is on the bus, each inside its own tick's
+send window, and every silence of the commander is one its own lateness record explains
+(:func:`.helpers.check_commander_gaps`: a hung or dead commander fails, a starved one does
+not); the runtime's timing and losslessness are measured where they mean something, by
+tests/hil on the host.
 """
 
 from __future__ import annotations
@@ -27,7 +31,14 @@ import pytest
 from invehicle.bus.validate import DecodedFrame, FrameValidator
 from invehicle.vehicle.profile import load_profile
 
-from .helpers import cantools_line, cantools_signals, first_mismatch, read_frames
+from .helpers import (
+    cantools_line,
+    cantools_signals,
+    check_commander_gaps,
+    commander_ticks,
+    first_mismatch,
+    read_frames,
+)
 from .loop import CMD_ID, RUN_S, ClosedLoop
 
 pytestmark = pytest.mark.vcan
@@ -50,9 +61,12 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     plant = json.loads((loop.folder / "plant.json").read_text())
 
     captured = read_frames(loop.capture)  # candump's kernel filter: SteerCmd only
-    assert len(captured) >= 2 * RUN_S and {f.can_id for f in captured} == {CMD_ID}
+    ticks = commander_ticks(loop.run_dir)
+    # every command the runtime counts as sent (its ticks and stop's final ENABLE=0) is there
+    assert len(captured) == sum(ticks.sent) == summary["commander"]["sent"] >= 2, (
+        len(captured), sum(ticks.sent), summary["commander"])
+    assert {f.can_id for f in captured} == {CMD_ID}
     rate = (len(captured) - 1) / (captured[-1].t - captured[0].t)
-    gap = max(b.t - a.t for a, b in zip(captured, captured[1:], strict=False))
     validator = FrameValidator(load_profile("dbw").codec(), channels=None)
     verdicts = [validator.check(can.Message(timestamp=f.t, arbitration_id=f.can_id,
                                             is_extended_id=f.extended, data=f.data))
@@ -70,6 +84,10 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     if summary["engaged_s"] == 0:
         assert all(s["ENABLE"] == 0 for s in signals)
     assert signals[-1]["ENABLE"] == 0  # a clean stop ends disabled, engaged or not
+    assert [int(sig["ENABLE"]) for sig in signals] == [e for e, ok in
+                                                   zip(ticks.enable, ticks.sent, strict=True) if ok]
+    period = summary["commander"]["period_ms"] / 1e3
+    gaps = check_commander_gaps([f.t for f in captured], ticks, period)  # a live commander
 
     logged = read_frames(loop.run_dir / "bus.log")
     ours = [f for f in logged if f.can_id == CMD_ID]
@@ -92,10 +110,11 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     record_property("vcan", (
         f"closed loop on {loop.iface}: the runtime was up {loop.ready_after:.0f} s after start "
         f"(torch and the model in the emulated guest), then ran {RUN_S:g} s; candump captured "
-        f"{len(captured)} SteerCmd ({rate:.1f}/s, longest gap {gap:.2f} s: the guest starves "
-        f"the 50 Hz commander), all decoded by cantools, accepted by invehicle's checks and "
+        f"{len(captured)} SteerCmd ({rate:.1f}/s, longest gap {gaps['max_gap_s']:.2f} s, "
+        f"tick lateness up to {gaps['max_lateness_s']:.2f} s: the guest starves the 50 Hz "
+        f"commander; every gap explained by its record with {gaps['margin_s'] * 1e3:.1f} ms to "
+        f"spare), all decoded by cantools, accepted by invehicle's checks and "
         f"equal to the runtime's own bus.log; plant kit {kit}; the runtime read {len(state)} "
         f"state frames of the {meanwhile} the plant sent while it ran (in order, unaltered; "
         f"rejected {rejected}), "
         f"engaged {summary['engaged_s']} s"))
-    assert gap <= 5.0, f"the commander stalled for {gap:.1f} s"

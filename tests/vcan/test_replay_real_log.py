@@ -4,7 +4,11 @@ The slice (the first 2.5 s of both channels of the comma2k19 RAV4 log, about 5,6
 2,260 frames/s with bursts of up to 73 frames in 10 ms) is played with both logged channels
 mapped onto vcan0, while ``candump -L`` records the interface. candump's file, read back by
 the project's LogReader, must hold every frame in order with the same IDs, DLCs and payloads,
-on a timeline that follows the log's (kernel receive times against log times / speed).
+on a timeline that follows the log's (kernel receive times against log times / speed) as
+closely as the player's own measured lateness says it can: every frame's offset and the drift
+within its largest lateness, the end within its end error (:func:`.helpers.check_player_timing`;
+the absolute figures are reported). A starved guest makes the player late, which it measures;
+a schedule that is not the log's fails.
 
 Speed 0.1, because the player is Python in an emulated CPU whose speed swings threefold with
 the host's load: flat out, ``invehicle replay`` sent 1,216 frames/s in the guest at host load
@@ -23,10 +27,11 @@ from pathlib import Path
 import pytest
 
 from .helpers import (
-    check_timing,
+    check_player_timing,
     first_mismatch,
     invehicle,
     read_frames,
+    replay_summary,
     run,
     start_listening,
     timing,
@@ -50,22 +55,31 @@ def test_replay_of_the_real_log_is_captured_by_candump_frame_for_frame(
         vcan_iface, tmp_path)
     try:
         start = time.monotonic()
+        # --allow-commands: the real log carries 0x210, which is dbw's SteerCmd ID, and every
+        # frame of it is to cross the bus here (a test bus, nothing steers)
         replay = run(invehicle("replay", str(log), "--bus", f"socketcan:{vcan_iface}",
                                "--map", f"{vcan_iface}=can0", "--map", f"{vcan_iface}=can1",
-                               "--speed", str(SPEED), "-q"), timeout=300)
+                               "--speed", str(SPEED), "--allow-commands", "-q"), timeout=300)
         wall = time.monotonic() - start
-        candump.wait(timeout=60)
+        # the player's own account first: a frame it could not send is not candump's to miss
+        assert " 0 send errors" in replay.stderr, replay.stderr[-3000:]
+        own = replay_summary(replay.stderr)
+        assert own["sent"] == len(sent), replay.stderr[-3000:]
+        try:
+            candump.wait(timeout=60)
+        except AssertionError as exc:
+            lines = len(candump.stdout.read_text(errors="replace").splitlines())
+            raise AssertionError(f"{exc}; it has {lines} of the {len(sent)} frames the player "
+                                 f"sent ({replay.stderr.strip().splitlines()[-1]})") from None
     finally:
         candump.stop()
     got = read_frames(candump.stdout)
     assert not (problem := first_mismatch(sent, got)), problem
     assert {f.channel for f in got} == {vcan_iface}
-    assert f"replayed {len(sent)} frames" in replay.stderr
-    assert " 0 send errors" in replay.stderr, replay.stderr
     t = timing(sent, got, SPEED)
     record_property("vcan", (
         f"replay: {len(sent)} real RAV4 frames ({t['log_span']:.1f} s, can0+can1 -> "
-        f"{vcan_iface}, speed {SPEED:g}) all captured by candump in order; {timing_text(t)}; "
-        f"invehicle replay took {wall:.1f} s incl. start-up and said: "
-        f"{replay.stderr.strip().splitlines()[-1]}"))
-    check_timing("invehicle replay", t)
+        f"{vcan_iface}, speed {SPEED:g}) all captured by candump in order; {timing_text(t)}, "
+        f"end {t['end'] * 1e3:+.1f} ms; invehicle replay took {wall:.1f} s incl. start-up "
+        f"and said: {replay.stderr.strip().splitlines()[-1]}"))
+    check_player_timing("invehicle replay", t, own["max_late_s"], own["end_error_s"])
