@@ -52,6 +52,11 @@ def add_subparser(subparsers) -> None:
                         help="streaming (cached ST-Conv slices, default), recompute (the whole "
                              "network over the last 15-frame clip per frame: the benchmark's "
                              "baseline) or conv-recompute (only the ST-Conv stack per frame)")
+    parser.add_argument("--engine", choices=("auto", "onnx", "torch"), default="auto",
+                        help="onnx: ONNX Runtime, no torch in the process (needs the .onnx "
+                             "exported from this checkpoint beside it, or CKPT.onnx itself); "
+                             "torch; auto (default): onnx when that export matches the "
+                             "checkpoint's SHA-256 and --predictor streaming, else torch")
     parser.add_argument("--engage", choices=("manual", "auto", "off"), default="manual",
                         help=_ENGAGE_HELP)
     parser.add_argument("--out", metavar="DIR", help="run folder (default runs/<UTC>-<vehicle>)")
@@ -65,12 +70,17 @@ def add_subparser(subparsers) -> None:
                              "(default calib/camera.toml's)")
     parser.add_argument("--max-gap", type=_max_gap, default=0.25, metavar="S",
                         help="reset the model after a gap in frames longer than this (0.25)")
+    parser.add_argument("--fixed-phase", action="store_true",
+                        help="keep the 50 Hz command grid at the phase it starts with (default: "
+                             "phase-locked to the predictions, so a command goes out about 2 "
+                             "ms after one; the period stays 20 ms either way)")
     parser.add_argument("--kernel-filters", action="store_true",
                         help="receive only the profile's messages (socketcan: in the kernel); "
                              "bus.log then holds only those")
     add_realtime_option(parser, RUNTIME_PRIORITY,
                         "above the plant, advisable on a busy machine")
-    parser.add_argument("--threads", type=threads, default=1, help="torch threads (default 1)")
+    parser.add_argument("--threads", type=threads, default=1,
+                        help="model threads, torch or ONNX Runtime (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.set_defaults(func=run)
 
@@ -86,11 +96,13 @@ def run(args: argparse.Namespace) -> int:
         check_output_folder(args.out, option="--out")  # a run folder is never reused
 
     cfg = RuntimeConfig(bus=args.bus, camera=args.camera, checkpoint=args.checkpoint,
-                        vehicle=args.vehicle, predictor=args.predictor, engage=args.engage,
+                        vehicle=args.vehicle, predictor=args.predictor, engine=args.engine,
+                        engage=args.engage,
                         out=args.out, runs_dir=args.runs_dir, safety=args.safety,
                         camera_offset_s=args.camera_offset, kernel_filters=args.kernel_filters,
                         realtime=args.realtime, threads=args.threads, device=args.device,
-                        max_gap_s=args.max_gap, command=tuple(sys.argv))
+                        max_gap_s=args.max_gap, phase_lock=not args.fixed_phase,
+                        command=tuple(sys.argv))
     runtime = open_runtime(cfg)
     previous = _install_signals(runtime, args.engage)
     try:

@@ -17,6 +17,19 @@ the DBC cannot carry, or a safety file whose angle limit the command signal cann
 ConfigError before anything is sent. If the thread itself ends for any other reason, the
 reason is kept in :attr:`Commander.failure` and :meth:`Commander.alive` turns False: the
 runtime's supervisor stops the run on that (see :mod:`invehicle.runtime.pipeline`).
+
+Phase lock (``phase_lock=True``, what the runtime uses): the grid keeps its fixed period, one
+frame per period, but its phase follows the predictions. The model thread reports when each
+prediction became ready (:meth:`note_ready`); before each tick the commander looks at how long
+the recent predictions waited for the tick after them, and moves the grid earlier or later by
+at most ``slew_s`` (0.25 ms) per period until the shortest waits are ``margin_s`` (2 ms,
+room for the model's jitter). What the kit sees: SteerCmd every 20 ms, each period between
+19.75 and 20.25 ms while the lock moves and exactly 20 ms once it holds; nothing else changes
+(the same frames, counters and CRCs; every tick still asks the safety layer with the inputs as
+of now, so the watchdogs keep their meaning and their one-period reaction). Frames come at 20
+FPS and commands at 50 Hz, so the two predictions in each 100 ms fall 10 ms apart on the
+20 ms grid: one is sent ``margin_s`` after it is ready, the other ``margin_s`` + 10 ms, instead
+of anywhere in 0-20 ms as the grid's phase at start happened to give.
 """
 
 from __future__ import annotations
@@ -38,6 +51,8 @@ from ..vehicle.profile import VehicleProfile
 from .safety import EngageState, Safety, SafetyInputs, SteerCommand
 
 __all__ = ["SentCommand", "Commander"]
+
+_CANDIDATES = np.linspace(-0.5, 0.5, 401)  # grid shifts tried by the phase lock, x period
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +83,9 @@ class Commander:
                  inputs: Callable[[float], SafetyInputs], *,
                  on_bus_error: Callable[[float, str], None] | None = None,
                  on_sent: Callable[[SentCommand], None] | None = None,
-                 clock: Callable[[], float] = time.time, keep: int = 3000) -> None:
+                 clock: Callable[[], float] = time.time, keep: int = 3000,
+                 phase_lock: bool = False, margin_s: float = 0.002,
+                 slew_s: float = 0.00025) -> None:
         spec = profile.command
         if spec is None or spec.kind != "angle":
             kind = "none" if spec is None else spec.kind
@@ -84,6 +101,9 @@ class Commander:
                        "reanchored": 0, "tick_errors": 0}
         self.failure: str | None = None  # why the thread ended, if it ended on its own
         self._lateness: deque[float] = deque(maxlen=10_000)
+        self.phase_lock, self.margin_s, self.slew_s = phase_lock, margin_s, slew_s
+        self._ready: deque[float] = deque(maxlen=20)  # monotonic times predictions were ready
+        self.phase = {"shifts": 0, "shifted_ms": 0.0, "wait_ms": None}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._check_encodable(profile, safety.limits.max_angle_deg)
@@ -162,6 +182,42 @@ class Commander:
                 deadline = start + self.period
             else:
                 deadline += self.period
+            if self.phase_lock:
+                deadline += self._phase_shift(deadline)
+
+    def note_ready(self, t_monotonic: float | None = None) -> None:
+        """A prediction became ready now (or at ``t_monotonic``, ``time.monotonic`` clock):
+        what the phase lock aligns the grid with. Safe from any thread."""
+        self._ready.append(time.monotonic() if t_monotonic is None else t_monotonic)
+
+    def _phase_shift(self, deadline: float) -> float:
+        """How far to move the next deadline (s, negative = earlier): towards the grid phase
+        that gives the recent predictions the shortest mean wait for their tick, at most
+        ``slew_s`` per period. Scheduling only: it never skips or adds a tick.
+
+        The mean is over the last 20 predictions (both frames of each 100 ms pattern, with
+        the model's jitter): a phase that puts the tick just before a jittery prediction
+        costs that frame a whole period, so the best phase leaves room for the jitter; at
+        least ``margin_s`` is kept after the latest frames of the shorter-waiting cluster.
+        """
+        ready = np.fromiter(self._ready, dtype=float)
+        if ready.size < 4:
+            return 0.0
+        period = self.period
+        # candidate shifts of the whole grid over one period, in steps of a quarter slew
+        shifts = _CANDIDATES * period
+        waits = np.mod((deadline + shifts[:, None] - self.margin_s) - ready[None, :], period)
+        # of (nearly) equal phases the nearest: the 100 ms pattern has two equal optima, and
+        # hunting between them would move the grid for ever
+        cost = waits.mean(axis=1) + 0.02 * np.abs(shifts)
+        best = float(shifts[int(np.argmin(cost))])
+        self.phase["wait_ms"] = float(np.mod(deadline + best - ready, period).mean() * 1e3)
+        shift = min(max(best, -self.slew_s), self.slew_s)
+        if abs(best) < 0.5 * (shifts[1] - shifts[0]):  # on the best phase: hold still
+            return 0.0
+        self.phase["shifts"] += 1
+        self.phase["shifted_ms"] += shift * 1e3
+        return shift
 
     def tick(self, lateness: float = 0.0) -> SentCommand | None:
         """One period's work: ask the safety layer, encode, send. Public for tests and for
@@ -217,7 +273,8 @@ class Commander:
         late = np.asarray(self._lateness, dtype=float) * 1e3
         jitter = ({"mean_ms": float(late.mean()), "p99_ms": float(np.percentile(late, 99)),
                    "max_ms": float(late.max())} if late.size else {})
-        return {**self.counts, "period_ms": self.period * 1e3, "lateness": jitter}
+        return {**self.counts, "period_ms": self.period * 1e3, "lateness": jitter,
+                **({"phase_lock": dict(self.phase)} if self.phase_lock else {})}
 
 
 def _disabled(now: float) -> SteerCommand:

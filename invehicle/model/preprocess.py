@@ -8,12 +8,15 @@ delivers (intrinsics do not matter to the network; the crop is a fraction of the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import torch
 
 from ..errors import DataError
+
+if TYPE_CHECKING:  # torch only where a tensor is made: the ONNX runtime path has no torch
+    import torch
 
 __all__ = ["Preprocess", "to_tensor"]
 
@@ -54,5 +57,7 @@ class Preprocess:
 
 def to_tensor(frames: np.ndarray | torch.Tensor) -> torch.Tensor:
     """uint8 ``[..., H, W, 3]`` -> float32 ``[..., 3, H, W]`` scaled to [-1, 1]."""
+    import torch
+
     t = torch.as_tensor(frames)
     return (t.movedim(-1, -3).to(torch.float32) / 127.5) - 1.0

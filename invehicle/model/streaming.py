@@ -24,17 +24,29 @@ layer depends only on its last ``kt`` input slices. The predictor caches, per la
 slice of every layer, and carries the ConvLSTM/LSTM state. This is an exact re-organisation of
 :meth:`DeepSteering.forward` over the whole stream (equal within float rounding; a test checks
 1e-5), while one step costs about one temporal slice instead of a whole 15-frame clip.
+
+Why it is fast too: the step is :class:`FusedStep`, one flat function of tensors in which each
+ST-Conv layer is a single 2-D convolution over its window of slices stacked along the
+channels (the 3-D kernel reshaped once; torch's 3-D convolution takes a slow path for a
+window exactly as deep as its kernel), and :class:`StreamingPredictor` runs it as a frozen
+TorchScript graph (``torch.jit.trace`` + ``torch.jit.freeze``: constants folded, no Python
+between the ops), falling back to eager execution where tracing is unavailable.
+``tools/bench/model.py`` compares it with the step before (``streaming_v1``) in one run. The same :class:`FusedStep` is what
+:mod:`invehicle.model.export` writes as ONNX, so the torch and the ONNX Runtime engines run
+one graph.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .checkpoint import load_model
@@ -43,8 +55,8 @@ from .norm import Normaliser
 from .pilotnet import PilotNet
 from .preprocess import Preprocess, to_tensor
 
-__all__ = ["Prediction", "StreamStep", "StreamingPredictor", "ClipRecomputePredictor",
-           "ConvRecomputePredictor", "preprocess_of"]
+__all__ = ["Prediction", "StreamStep", "FusedStep", "StreamingPredictor",
+           "ClipRecomputePredictor", "ConvRecomputePredictor", "preprocess_of"]
 
 
 @dataclass(frozen=True)
@@ -122,6 +134,107 @@ class StreamStep(nn.Module):
         return y * self.std + self.mean, caches, state
 
 
+class FusedStep(nn.Module):
+    """:class:`StreamStep` as one flat function of tensors, for tracing and export.
+
+    ``forward(image, prev_state, prev_valid, *states) -> (prediction, *next_states)``:
+
+    * ``image``: the preprocessed frame (:func:`preprocess_of`: crop, resize, colour) as
+      uint8 ``[1, H, W, 3]`` when ``pixels`` (scaled to [-1, 1] inside, as
+      :func:`~invehicle.model.preprocess.to_tensor` does), else float ``[1, 3, H, W]``;
+    * ``prev_state`` ``[1, 3]`` (speed, torque, angle) SI and ``prev_valid`` ``[1, 1]`` bool:
+      standardised inside with the checkpoint's statistics, masked by its ``feedback_mask``;
+    * ``states`` (:meth:`state_names`): per ST-Conv layer the previous ``kt - 1`` input
+      slices stacked along the channels, oldest first (``[1, (kt-1) * C, h, w]``), then the
+      ConvLSTM h and c (when the model has one), the LSTM h and c and the last output.
+
+    ``prediction`` is ``[1, 3]`` SI. During the first ``receptive_frames - 1`` frames after a
+    reset only the caches are to be kept (the recurrent outputs are then not yet defined).
+    Weights are copied from ``model`` when this is built.
+    """
+
+    def __init__(self, model: DeepSteering, norm: Normaliser, pixels: bool = False) -> None:
+        super().__init__()
+        self.model = model
+        self.pixels = pixels
+        dtype = model.head.weight.dtype
+        mean, std, _ = norm.tensors(dtype)
+        self.register_buffer("mean", mean)
+        self.register_buffer("std", std)
+        self.strides: list[int] = []
+        self.widths: list[int] = []  # channels of one input slice, per layer
+        for i, layer in enumerate(model.stconv):
+            w = layer.conv.weight.detach()  # [C_out, C_in, kt, k, k]
+            c_out, c_in, kt, k, _ = w.shape
+            self.register_buffer(f"w{i}", w.permute(0, 2, 1, 3, 4).reshape(
+                c_out, kt * c_in, k, k).contiguous())  # time-major, as the window is stacked
+            self.register_buffer(f"b{i}", layer.conv.bias.detach().clone())
+            self.strides.append(layer.stride)
+            self.widths.append(c_in)
+        self.n_layers = len(self.strides)
+        self.convlstm = model.convlstm is not None
+
+    def state_names(self) -> list[str]:
+        names = [f"cache{i}" for i in range(self.n_layers)]
+        return names + (["conv_h", "conv_c"] if self.convlstm else []) + \
+            ["lstm_h", "lstm_c", "y_prev"]
+
+    def initial_states(self) -> list[Tensor]:
+        """Zeros for every state input (what a reset starts from)."""
+        cfg, like = self.model.config, self.mean
+        out, h, w, ch = [], cfg.height, cfg.width, 3
+        for (channels, kt, _k, _s), (oh, ow) in zip(cfg.layers, cfg.spatial_sizes(), strict=True):
+            out.append(like.new_zeros(1, (kt - 1) * ch, h, w))
+            h, w, ch = oh, ow, channels
+        s = self.model.initial_state(1, like)
+        return out + ([s.conv_h, s.conv_c] if self.convlstm else []) + [s.lstm_h, s.lstm_c, s.y]
+
+    def forward(self, image: Tensor, prev_si: Tensor, prev_valid: Tensor, *states: Tensor
+                ) -> tuple[Tensor, ...]:
+        m = self.model
+        x = (image.permute(0, 3, 1, 2).to(self.mean.dtype) / 127.5) - 1.0 if self.pixels \
+            else image
+        acts, caches = [], []
+        for i in range(self.n_layers):
+            window = torch.cat([states[i], x], dim=1)
+            caches.append(window[:, self.widths[i]:])  # drop the oldest slice
+            x = torch.relu(F.conv2d(window, getattr(self, f"w{i}"), getattr(self, f"b{i}"),
+                                    self.strides[i]))
+            acts.append(x)
+        rest = list(states[self.n_layers:])
+        total = None
+        for scale, act in enumerate(acts):
+            part = m.scale_feature(scale, act)
+            total = part if total is None else total if part is None else total + part
+        conv_out: list[Tensor] = []
+        if self.convlstm:
+            conv_h, conv_c = m.convlstm(acts[-1], (rest[0], rest[1]))
+            rest = rest[2:]
+            part = m.scale_feature(len(acts), conv_h)
+            total = part if total is None else total + part
+            conv_out = [conv_h, conv_c]
+        lstm_h, lstm_c, y_prev = rest
+        prev = torch.nan_to_num((prev_si - self.mean) / self.std)
+        fb = torch.where(prev_valid, prev, y_prev)
+        y, h, c = m.steer_step(total, fb, lstm_h, lstm_c)
+        return (y * self.std + self.mean, *caches, *conv_out, h, c, y)
+
+
+def _traced(step: FusedStep, args: tuple[Tensor, ...]):
+    """``step`` as a frozen TorchScript graph, or ``step`` itself where that fails."""
+    try:
+        with warnings.catch_warnings(), torch.no_grad():
+            # torch.jit is deprecated in favour of torch.export/torch.compile (the latter's
+            # CPU backend compiles C++ at run time); tracing this static graph still works
+            warnings.simplefilter("ignore")
+            graph = torch.jit.freeze(torch.jit.trace(step.eval(), args, check_trace=False))
+            graph(*args)  # the first calls optimise the graph
+            graph(*args)
+        return graph
+    except Exception:  # noqa: BLE001 - any tracing failure: run eagerly, same numbers
+        return step
+
+
 class _Base:
     """Bookkeeping shared by the streaming and the recompute predictor."""
 
@@ -171,15 +284,38 @@ class _Base:
 
 
 class StreamingPredictor(_Base):
-    """Per-frame Deep Steering (or PilotNet) inference with cached ST-Conv slices."""
+    """Per-frame Deep Steering (or PilotNet) inference with cached ST-Conv slices.
+
+    ``jit``: run the step as a frozen TorchScript graph (default); False runs
+    :class:`FusedStep` eagerly (the same operations).
+    """
+
+    def __init__(self, model: nn.Module, norm: Normaliser, device: str = "cpu",
+                 dtype: torch.dtype = torch.float32, jit: bool = True) -> None:
+        self._jit = jit
+        self._graph = None
+        super().__init__(model, norm, device, dtype)
+
+    def _weights_version(self) -> tuple[int, ...]:
+        # in-place updates (an optimiser step) bump a tensor's version: the fused weights and
+        # a frozen graph's constants are copies, rebuilt at the next reset when this changes
+        return tuple(p._version for p in self.model.parameters())
 
     def reset(self) -> None:
         super().reset()
         if isinstance(self.model, DeepSteering):
-            self._step = StreamStep(self.model, self.norm).to(self.device, self.dtype).eval()
-            like = self._step.mean
-            self._caches = self._step.initial_caches(like)
-            self._state = self.model.initial_state(1, like)
+            if self._graph is not None and self._built_from != self._weights_version():
+                self._graph = None
+            if self._graph is None:
+                self._built_from = self._weights_version()
+                self._fused = FusedStep(self.model, self.norm).to(self.device, self.dtype).eval()
+                self._graph = self._fused
+                if self._jit and self.device.type == "cpu":
+                    frame = self._fused.mean.new_zeros(1, 3, self.model.config.height,
+                                                       self.model.config.width)
+                    self._graph = _traced(self._fused, (frame, self._prev_si, self._prev_valid,
+                                                        *self._fused.initial_states()))
+            self._states = self._fused.initial_states()
 
     @torch.inference_mode()
     def step(self, image_bgr: np.ndarray, prev_state: tuple[float, float, float] | None = None
@@ -189,14 +325,15 @@ class StreamingPredictor(_Base):
         if isinstance(self.model, PilotNet):
             angle = self.model(frame)[0, 0] * self.norm.std[2] + self.norm.mean[2]
             return Prediction(float(angle), math.nan, math.nan, True)
+        out = self._graph(frame, self._prev_si, self._prev_valid, *self._states)
+        n = self._fused.n_layers
         if self.frames_seen < self.receptive_frames:  # warm-up: only fill the conv caches
-            _acts, self._caches = self._step.convs(frame, self._caches)
+            self._states = [*out[1:1 + n], *self._states[n:]]
             self._remember(prev_state)
             return self._prediction(None)
-        y_si, self._caches, self._state = self._step(frame, self._prev_si, self._prev_valid,
-                                                     self._caches, self._state)
+        self._states = list(out[1:])
         self._remember(prev_state)
-        return self._prediction(y_si)
+        return self._prediction(out[0])
 
 
 class ConvRecomputePredictor(_Base):

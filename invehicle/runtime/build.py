@@ -55,6 +55,7 @@ class RuntimeConfig:
     checkpoint: str
     vehicle: str = "dbw"
     predictor: str = "streaming"
+    engine: str = "auto"  # auto | torch | onnx (invehicle.runtime.predictor.choose_engine)
     engage: str = "manual"
     out: str | None = None  # the run folder itself; None: a new one under runs_dir
     runs_dir: str = "runs"
@@ -65,6 +66,7 @@ class RuntimeConfig:
     threads: int = 1
     device: str = "cpu"
     max_gap_s: float = 0.25
+    phase_lock: bool = True  # the commander's grid follows the predictions (commander.py)
     command: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -90,7 +92,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
     owned_camera: CameraSource | None = None
     if predictor is None:
         predictor = load_predictor(cfg.checkpoint, cfg.predictor, device=cfg.device,
-                                   threads=cfg.threads)
+                                   threads=cfg.threads, engine=cfg.engine)
     try:
         if bus is None:
             bus = open_bus(cfg.bus)
@@ -103,7 +105,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
         runtime = Runtime(profile, bus, camera, predictor,
                           Safety(safety_cfg, profile.override_torque), folder,
                           camera_offset_s=offset, max_gap_s=cfg.max_gap_s,
-                          kernel_filters=cfg.kernel_filters)
+                          kernel_filters=cfg.kernel_filters, phase_lock=cfg.phase_lock)
     except Exception:  # nothing opened here may outlive a failed start
         if owned_camera is not None:
             owned_camera.close()
@@ -139,6 +141,8 @@ def _run_info(cfg: RuntimeConfig, profile, safety_cfg, predictor: Predictor,
         "model": {"checkpoint": str(ckpt.resolve()) if ckpt.is_file() else str(ckpt),
                   "sha256": file_sha256(ckpt) if ckpt.is_file() else None,
                   "predictor": type(predictor).__name__,
+                  "engine": "onnx" if hasattr(predictor, "session") else "torch",
+                  "onnx": str(getattr(predictor, "path", "")) or None,
                   "receptive_frames": int(getattr(predictor, "receptive_frames", 0)),
                   "feedback_mode": str(getattr(predictor, "feedback_mode", "none")),
                   "input_size": list(getattr(predictor, "input_size", ()))},

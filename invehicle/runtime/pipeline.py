@@ -14,9 +14,12 @@ them; docs/runtime.md has the picture. Threads:
 * the commander (50 Hz, absolute deadlines): ``inputs(now)`` -> safety -> SteerCmd;
 * the run folder's writer.
 
-Commands stay strictly on the commander's fixed grid (no extra send on a fresh prediction):
-the kit, the jitter figure and the watchdog all see one frame per period, at the price of a
-0-20 ms wait between a prediction and the command that carries it (``lat_tick_ms``).
+Commands stay on the commander's fixed-period grid (no extra send on a fresh prediction):
+the kit, the jitter figure and the watchdog all see one frame per period. The grid is
+phase-locked to the predictions (:class:`~invehicle.control.commander.Commander`'s
+``phase_lock``: the model thread reports each prediction's ready time), so the wait between a
+prediction and the command that carries it (``lat_tick_ms``) is about 2 ms for one frame of
+each pair and 12 ms for the other, rather than 0-20 ms by the phase the grid had at start.
 
 The predictor is reset only after a gap longer than ``max_gap_s``: a reset costs
 ``receptive_frames - 1`` frames without a prediction (250 ms for Deep Steering, more than the
@@ -130,7 +133,7 @@ class Runtime:
                  estimator: StateEstimator | None = None,
                  aligner: FrameStateAligner | None = None, camera_offset_s: float = 0.0,
                  max_gap_s: float = 0.25, kernel_filters: bool = False,
-                 clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], float] = time.time, phase_lock: bool = True) -> None:
         self.profile, self.bus, self.camera, self.predictor = profile, bus, camera, predictor
         self.safety, self.folder, self.clock = safety, folder, clock
         self.estimator = estimator or StateEstimator(profile)
@@ -145,7 +148,8 @@ class Runtime:
         self.tx = TxGuard(bus, profile.command_keys(), "invehicle run")
         self.commander = Commander(self.tx, profile, safety, self._inputs,
                                    on_bus_error=self.board.note_bus_error,
-                                   on_sent=self._on_sent, clock=clock)
+                                   on_sent=self._on_sent, clock=clock,
+                                   phase_lock=phase_lock)
         self.counts: Counter = Counter()
         self.scheduling = "normal"  # what the builder was granted (see invehicle/realtime.py)
         self.started: float | None = None
@@ -386,6 +390,7 @@ class Runtime:
             self.counts["predictions_not_finite"] += 1
         self.matcher.expect(aligned.t, row)  # before posting: no tick can carry it unseen
         self.board.note_prediction(aligned.t, float(pred.angle_rad))
+        self.commander.note_ready()  # the phase lock aligns the grid with this moment
 
     def _feedback(self, aligned: AlignedFrame) -> tuple[float, float, float] | None:
         state = aligned.state

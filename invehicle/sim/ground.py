@@ -43,6 +43,16 @@ class GroundPainter:
         self._row_dist = cam.row_distance()
         self._haze_key: tuple | None = None
         self._atten = self._haze_img = None
+        # the cross-section is fixed per scene: strip edges, their offsets, drawing order
+        self._edge_table = self._build_edges()
+        self._edge_offsets = np.unique(np.array([d for pair in self._edge_table.values()
+                                                 for d in pair]))
+        self._edge_offset_list = self._edge_offsets.tolist()
+        order = ["verge_r", "verge_l", "paved", "lanes"]
+        order += [k for k in self._edge_table if k.startswith("track")]
+        self._strip_order = order + ["edge_r", "edge_l", "yellow_r", "yellow_l"]
+        self._colour_light: Light | None = None  # strip colours of this light
+        self._strip_colours: list[tuple] = []
 
     # --- static preparation ---------------------------------------------------------------
     def _texture(self, rng: np.random.Generator) -> list[np.ndarray]:
@@ -84,8 +94,10 @@ class GroundPainter:
 
     # --- per frame -------------------------------------------------------------------------
     def draw(self, img: np.ndarray, pose: CameraPose, s_cam: float, light: Light,
-             shadow_polys: list[tuple[np.ndarray, int]], headlights: float) -> None:
-        """Paint rows ``ground_row..`` of ``img``: colour polygons, then texture x light."""
+             shadows: dict[int, list[np.ndarray]], headlights: float) -> None:
+        """Paint rows ``ground_row..`` of ``img``: colour polygons, then texture x light.
+        ``shadows``: light-mask value -> polygons, already shifted to the mask's rows
+        (:meth:`ShadowCaster.by_level` with ``shift_v = ground_row * ONE``)."""
         cam, look = self.cam, self.scene.look
         ground = img[cam.ground_row:]
         level = light.ground_level
@@ -97,10 +109,13 @@ class GroundPainter:
             self._fill_strips(img, strips, edges, level, light)
         self._fill_patches(img, pose, s_cam, level, light)
         self._fill_dashes(img, pose, s_cam, level, light)
-        self._light_mask(pose, light, shadow_polys, headlights)
+        self._light_mask(pose, light, shadows, headlights)
         self._modulate(ground, pose, light)
 
     def _edges(self) -> dict[str, tuple[float, float]]:
+        return self._edge_table
+
+    def _build_edges(self) -> dict[str, tuple[float, float]]:
         lay = self.scene.layout
         r, left = lay.right_edge, lay.left_edge
         out = {
@@ -122,9 +137,9 @@ class GroundPainter:
     def _project_strips(self, pose: CameraPose, s_cam: float,
                         edges: dict[str, tuple[float, float]]):
         """Every strip boundary as a projected polyline, clipped at the near plane."""
-        offsets = np.unique(np.array([d for pair in edges.values() for d in pair]))
+        offsets = self._edge_offsets
         s = s_cam + self.offsets
-        x, y, h = self.scene.road.sample(s)
+        x, y, h = self.scene.geometry.sample(s)
         sin, cos = np.sin(h)[:, None], np.cos(h)[:, None]
         wx, wy = x[:, None] - sin * offsets[None, :], y[:, None] + cos * offsets[None, :]
         xc, yc, zc = self.cam.to_camera(pose, wx, wy, 0.0)
@@ -144,13 +159,26 @@ class GroundPainter:
             yc[a, cols] += f * (yc[b, cols] - yc[a, cols])
             zc[a, cols] = NEAR_GROUND_M
         u, v = self.cam.to_pixels(xc[:end], yc[:end], zc[:end])
-        one = PinholeCamera.ONE
-        pts = np.stack([np.rint(u * one), np.rint(v * one)], axis=2).astype(np.int32)
-        first = np.maximum(k0 - 1, 0)
-        return {float(d): pts[first[j]:end, j] for j, d in enumerate(offsets)
-                if k0[j] < end}
+        pts = self.cam.fixed_grid(u, v)
+        first = np.maximum(k0 - 1, 0).tolist()
+        return {d: pts[first[j]:end, j] for j, (d, k) in
+                enumerate(zip(self._edge_offset_list, k0.tolist(), strict=True)) if k < end}
 
     def _fill_strips(self, img, lines, edges, level: float, light: Light) -> None:
+        if self._colour_light != light:
+            self._strip_colours = self._colours(edges, level, light)
+            self._colour_light = light
+        for name, colour in zip(self._strip_order, self._strip_colours, strict=True):
+            a, b = edges[name]
+            la, lb = lines.get(float(a)), lines.get(float(b))
+            if la is None or lb is None:
+                continue
+            poly = np.concatenate([la, lb[::-1]])
+            aa = cv2.LINE_AA if name.startswith(("edge", "yellow")) else cv2.LINE_8
+            cv2.fillPoly(img, [poly], colour, aa, PinholeCamera.SHIFT)
+
+    def _colours(self, edges, level: float, light: Light) -> list[tuple]:
+        """The strips' colours under ``light``, in drawing order."""
         look = self.scene.look
         wear = look.wear
         white = np.array(look.white) * (1 - wear) + np.array(look.asphalt) * wear
@@ -159,33 +187,20 @@ class GroundPainter:
         colours = {"verge_r": look.verge, "verge_l": look.verge, "paved": look.shoulder,
                    "lanes": look.asphalt, "edge_r": white, "edge_l": white,
                    "yellow_r": yellow, "yellow_l": yellow}
-        order = ["verge_r", "verge_l", "paved", "lanes"]
-        order += [k for k in edges if k.startswith("track")]
-        order += ["edge_r", "edge_l", "yellow_r", "yellow_l"]
-        for name in order:
-            a, b = edges[name]
-            la, lb = lines.get(float(a)), lines.get(float(b))
-            if la is None or lb is None:
-                continue
-            poly = np.concatenate([la, lb[::-1]])
-            colour = lit(colours.get(name, track), level, light)
-            aa = cv2.LINE_AA if name.startswith(("edge", "yellow")) else cv2.LINE_8
-            cv2.fillPoly(img, [poly], colour, aa, PinholeCamera.SHIFT)
+        return [lit(colours.get(name, track), level, light) for name in self._strip_order]
 
     def _quads(self, pose: CameraPose, s0: np.ndarray, s1: np.ndarray, d0: np.ndarray,
                d1: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Ground quads between arc lengths s0..s1 and offsets d0..d1, projected; and which
         of the inputs they are (quads reaching behind the near plane are left out)."""
         n = len(s0)
-        wx, wy = self.scene.road.to_world(np.concatenate([s0, s1, s1, s0]),
+        wx, wy = self.scene.geometry.to_world(np.concatenate([s0, s1, s1, s0]),
                                           np.concatenate([d0, d0, d1, d1]))
         wx, wy = wx.reshape(4, n).T, wy.reshape(4, n).T
         xc, yc, zc = self.cam.to_camera(pose, wx, wy, 0.0)
         keep = (zc >= NEAR_GROUND_M).all(axis=1)
         u, v = self.cam.to_pixels(xc[keep], yc[keep], zc[keep])
-        one = PinholeCamera.ONE
-        pts = np.stack([np.rint(u * one), np.rint(v * one)], axis=2).astype(np.int32)
-        return list(pts), keep
+        return list(self.cam.fixed_grid(u, v)), keep
 
     def _fill_dashes(self, img, pose: CameraPose, s_cam: float, level: float,
                      light: Light) -> None:
@@ -223,17 +238,11 @@ class GroundPainter:
                                PinholeCamera.SHIFT)
 
     def _light_mask(self, pose: CameraPose, light: Light,
-                    shadow_polys: list[tuple[np.ndarray, int]], headlights: float) -> None:
+                    by_level: dict[int, list[np.ndarray]], headlights: float) -> None:
         mask = self.mask
         mask.fill(LIT)
         if headlights > 0.15:
             self._headlight_pool(mask, pose, headlights)
-        off = self.cam.ground_row * PinholeCamera.ONE
-        by_level: dict[int, list[np.ndarray]] = {}
-        for poly, value in shadow_polys:
-            shifted = poly.copy()
-            shifted[:, 1] -= off
-            by_level.setdefault(value, []).append(shifted)
         for value in sorted(by_level, reverse=True):  # darkest last
             cv2.fillPoly(mask, by_level[value], value, cv2.LINE_8, PinholeCamera.SHIFT)
         if by_level:
@@ -261,8 +270,9 @@ class GroundPainter:
         mod = cv2.multiply(tex, self.mask, scale=1.0 / LIT)
         atten, haze = self._haze(light)
         mod = cv2.multiply(mod, atten, scale=1.0 / 255.0)
-        shaded = cv2.multiply(ground, cv2.cvtColor(mod, cv2.COLOR_GRAY2BGR), scale=1.0 / 128.0)
-        cv2.add(shaded, haze, dst=ground)
+        cv2.multiply(ground, cv2.cvtColor(mod, cv2.COLOR_GRAY2BGR), dst=ground,
+                     scale=1.0 / 128.0)
+        cv2.add(ground, haze, dst=ground)
 
     def _surface(self, pose: CameraPose) -> np.ndarray:
         half = self._bands[-1][1], self._bands[0][3].shape[1]

@@ -10,7 +10,7 @@ which is what makes texturing the road a single ``cv2.remap`` per frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,14 +29,13 @@ class CameraPose:
     x: float
     y: float
     yaw: float
+    # computed once: every projection of a frame reads them (hundreds of times)
+    cos: float = field(init=False, repr=False, compare=False)
+    sin: float = field(init=False, repr=False, compare=False)
 
-    @property
-    def cos(self) -> float:
-        return math.cos(self.yaw)
-
-    @property
-    def sin(self) -> float:
-        return math.sin(self.yaw)
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cos", math.cos(self.yaw))
+        object.__setattr__(self, "sin", math.sin(self.yaw))
 
 
 class PinholeCamera:
@@ -81,11 +80,12 @@ class PinholeCamera:
         """World points -> camera coordinates (x right, y down, z forward), metres."""
         dx, dy = x - pose.x, y - pose.y
         ahead = dx * pose.cos + dy * pose.sin
-        left = -dx * pose.sin + dy * pose.cos
+        # x right = -left = -(-dx sin + dy cos) = dx sin - dy cos, exactly (negation is exact)
+        right = dx * pose.sin - dy * pose.cos
         down = self.h - z
         zc = down * self.sp + ahead * self.cp
         yc = down * self.cp - ahead * self.sp
-        return -left, yc, zc
+        return right, yc, zc
 
     def to_pixels(self, xc: np.ndarray, yc: np.ndarray,
                   zc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,27 +117,66 @@ class PinholeCamera:
         u, v = self.to_pixels(xc, yc, zc)
         return self.fixed(u, v)
 
-
     def polygons(self, pose: CameraPose, x: np.ndarray, y: np.ndarray,
-                 z: np.ndarray | float) -> list[np.ndarray]:
+                 z: np.ndarray | float, ordered: bool = False,
+                 shift_v: int = 0) -> list[np.ndarray]:
         """Many world polygons of k vertices each, (n, k) arrays -> fixed-point polygons.
 
         Polygons wholly in front of the near plane are projected in one vectorised step; the
-        few that cross it are clipped one by one; those wholly behind are left out.
+        few that cross it are clipped one by one; those wholly behind are left out. The
+        clipped ones come after the others, unless ``ordered`` (then the input order is kept,
+        as a loop of :meth:`polygon` calls would give). ``shift_v`` is subtracted from every
+        fixed-point v (drawing into a band of the image).
         """
         xc, yc, zc = self.to_camera(pose, x, y, z)
         zc = np.broadcast_to(zc, xc.shape)
         front = zc.min(axis=1) >= NEAR_M
+        if ordered:
+            return self._polygons_ordered(xc, yc, zc, front, shift_v)
         out: list[np.ndarray] = []
         if front.any():
-            u, v = self.to_pixels(xc[front], yc[front], zc[front])
-            pts = np.stack([np.rint(u * self.ONE), np.rint(v * self.ONE)], axis=2)
-            out.extend(pts.astype(np.int32))
+            out.extend(self._fixed_rows(xc[front], yc[front], zc[front], shift_v))
         for i in np.nonzero(~front & (zc.max(axis=1) >= NEAR_M))[0]:
-            cx, cy, cz = _clip_near(xc[i], yc[i], zc[i])
-            if len(cz) >= 3:
-                u, v = self.to_pixels(cx, cy, cz)
-                out.append(self.fixed(u, v))
+            poly = self._clipped(xc[i], yc[i], zc[i], shift_v)
+            if poly is not None:
+                out.append(poly)
+        return out
+
+    def _fixed_rows(self, xc, yc, zc, shift_v: int) -> list[np.ndarray]:
+        u, v = self.to_pixels(xc, yc, zc)
+        return list(self.fixed_grid(u, v, shift_v))
+
+    def fixed_grid(self, u: np.ndarray, v: np.ndarray, shift_v: int = 0) -> np.ndarray:
+        """Float pixels of any shape S -> int32 fixed-point points of shape S + (2,)."""
+        pts = np.empty(u.shape + (2,), np.int32)
+        pts[..., 0] = np.rint(u * self.ONE)
+        pts[..., 1] = np.rint(v * self.ONE)
+        if shift_v:
+            pts[..., 1] -= shift_v
+        return pts
+
+    def _clipped(self, xc, yc, zc, shift_v: int) -> np.ndarray | None:
+        cx, cy, cz = _clip_near(xc, yc, zc)
+        if len(cz) < 3:
+            return None
+        u, v = self.to_pixels(cx, cy, cz)
+        poly = self.fixed(u, v)
+        if shift_v:
+            poly[:, 1] -= shift_v
+        return poly
+
+    def _polygons_ordered(self, xc, yc, zc, front, shift_v: int) -> list[np.ndarray]:
+        if front.all():
+            return self._fixed_rows(xc, yc, zc, shift_v)
+        rows = iter(self._fixed_rows(xc[front], yc[front], zc[front], shift_v))
+        out: list[np.ndarray] = []
+        for i, ok in enumerate(front.tolist()):
+            if ok:
+                out.append(next(rows))
+            elif zc[i].max() >= NEAR_M:
+                poly = self._clipped(xc[i], yc[i], zc[i], shift_v)
+                if poly is not None:
+                    out.append(poly)
         return out
 
 

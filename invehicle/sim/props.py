@@ -16,7 +16,7 @@ import numpy as np
 from .lighting import Light, lit, lit_many
 from .project import NEAR_M, CameraPose, PinholeCamera
 from .scene import Scene
-from .solid import draw_solid
+from .solid import draw_solid, face_normals
 
 __all__ = ["PropPainter", "Drawable"]
 
@@ -37,6 +37,7 @@ class PropPainter:
     def __init__(self, cam: PinholeCamera, scene: Scene) -> None:
         self.cam, self.scene = cam, scene
         self._house_geometry: tuple | None = None  # built on first use (static per scene)
+        self._house_normals: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def collect(self, pose: CameraPose, s_cam: float, light: Light,
                 haze_m: float) -> list[Drawable]:
@@ -91,10 +92,9 @@ class PropPainter:
         trunk = lit_many(np.tile([45.0, 60.0, 75.0], (n, 1)), lo, light, haze)
         sun_side = -1.0 if math.sin(light.sun_az - pose.yaw) > 0 else 1.0
         scale = self.cam.fx / depth
-        for k in range(n):
-            out.append((float(depth[k]), _tree_draw(u[k], v[k], float(r[k] * scale[k]),
-                                                    bool(conifer[k]), float(scale[k]), dark[k],
-                                                    bright[k], trunk[k], sun_side)))
+        shapes = _tree_shapes(u, v, r * scale, conifer, scale, sun_side)
+        for k, (depth_k, shape) in enumerate(zip(depth.tolist(), shapes, strict=True)):
+            out.append((depth_k, _tree_draw(shape, dark[k], bright[k], trunk[k])))
 
     def _bushes(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
         found = self._in_view(pose, "bushes", s_cam, far=120.0)
@@ -109,13 +109,14 @@ class PropPainter:
         colours = lit_many(green, light.ambient * 0.8 + light.sun * 0.45, light,
                            1.0 - np.exp(-depth / haze_m))
         rad = b["r"][idx] * self.cam.fx / depth
-        for k in range(n):
-            centre = _pt(u[k], v[k])
-            axes = (int(rad[k] * _ONE), int(rad[k] * 0.6 * _ONE))
-
-            def draw(img, centre=centre, axes=axes, colour=colours[k]) -> None:
+        # every bush's fixed-point centre and axes at once (as _pt/int one by one would give)
+        cu, cv = np.rint(u * _ONE).astype(int).tolist(), np.rint(v * _ONE).astype(int).tolist()
+        a0, a1 = (rad * _ONE).astype(int).tolist(), (rad * 0.6 * _ONE).astype(int).tolist()
+        for k, depth_k in enumerate(depth.tolist()):
+            def draw(img, centre=(cu[k], cv[k]), axes=(a0[k], a1[k]), colour=colours[k]) -> None:
                 cv2.ellipse(img, centre, axes, 0.0, 0.0, 360.0, colour, -1, cv2.LINE_AA, _S)
-            out.append((float(depth[k]), draw))
+            out.append((depth_k, draw))
+        del n
 
     # --- poles and wires -------------------------------------------------------------------
     def _poles(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
@@ -124,7 +125,7 @@ class PropPainter:
         if found is None:
             return
         p, idx, depth = found
-        cam, road, n = self.cam, self.scene.road, len(idx)
+        cam, road, n = self.cam, self.scene.geometry, len(idx)
         height = p["height"][idx]
         xc, yc, zc = cam.to_camera(pose, np.repeat(p["x"][idx], 2).reshape(n, 2),
                                    np.repeat(p["y"][idx], 2).reshape(n, 2),
@@ -142,19 +143,24 @@ class PropPainter:
         wz = (height - 0.5)[:, None, None] - 0.9 * 4.0 * tt * (1.0 - tt) + np.zeros((n, 3, 1))
         wxc, wyc, wzc = cam.to_camera(pose, wx, wy, wz)
         wu, wv = cam.to_pixels(wxc, wyc, wzc)
-        wpix = np.stack([np.rint(wu * _ONE), np.rint(wv * _ONE)], -1).astype(np.int32)
+        wpix = cam.fixed_grid(wu, wv)
         wok = wzc > NEAR_M * 3
         haze = 1.0 - np.exp(-depth / haze_m)
         colours = lit_many(np.tile([62.0, 78.0, 92.0], (n, 1)),
                            light.ambient * 0.8 + light.sun * 0.3, light, haze)
         wire_c = lit((40, 40, 40), light.ambient, light, 0.3)
-        for k in range(n):
+        w = np.maximum(0.6, 0.26 * cam.fx / depth)
+        rect = np.rint(np.stack([u[:, 0] - w / 2, v[:, 0], u[:, 0] + w / 2, v[:, 1]], 1)
+                       * _ONE).astype(int).tolist()
+        arm_w = np.maximum(1, (w * 0.6).astype(int)).tolist()
+        wok_n = wok.sum(axis=2)
+        wired_l, arm_ok = wired.tolist(), wok[:, :, 0].all(axis=1).tolist()
+        for k, depth_k in enumerate(depth.tolist()):
             wires = [wpix[k, j][wok[k, j]] for j in range(3)
-                     if wired[k] and wok[k, j].sum() >= 2]
-            arm_px = wpix[k, :, 0] if wok[k, :, 0].all() else None
-            w = max(0.6, 0.26 * cam.fx / depth[k])
-            out.append((float(depth[k]), _pole_draw(u[k], v[k], w, arm_px, wires, colours[k],
-                                                     wire_c)))
+                     if wired_l[k] and wok_n[k, j] >= 2] if wired_l[k] else []
+            arm_px = wpix[k, :, 0].tolist() if arm_ok[k] else None
+            out.append((depth_k, _pole_draw(rect[k], arm_w[k], arm_px, wires, colours[k],
+                                            wire_c)))
 
     # --- signs -----------------------------------------------------------------------------
     def _signs(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
@@ -166,7 +172,7 @@ class PropPainter:
             out.append((float(z), self._sign_fn(pose, g, int(i), float(z), light, haze_m)))
 
     def _sign_fn(self, pose, g, i: int, z: float, light: Light, haze_m: float):
-        cam, road = self.cam, self.scene.road
+        cam, road = self.cam, self.scene.geometry
         haze = 1.0 - math.exp(-z / haze_m)
         kind = int(g["colour"][i])
         level = light.ambient + light.sun * 0.5
@@ -203,6 +209,7 @@ class PropPainter:
         if self._house_geometry is None:
             self._house_geometry = _house_geometry(self.scene)
         verts, windows, sides = self._house_geometry
+        normals = self._house_normals
         flat = verts[idx].reshape(-1, 3)  # every house in view projected in one step
         xc, yc, zc = self.cam.to_camera(pose, flat[:, 0], flat[:, 1], flat[:, 2])
         u, v = self.cam.to_pixels(xc, yc, zc)
@@ -214,19 +221,22 @@ class PropPainter:
             wall = _HOUSE_WALLS[int(hs["colour"][i] * len(_HOUSE_WALLS)) % len(_HOUSE_WALLS)]
             roof = _ROOFS[int(hs["roof"][i] * len(_ROOFS)) % len(_ROOFS)]
             glass = windows[i] if z < 90.0 else None  # windows are a few pixels beyond
+            faces = _HOUSE_FACES[sides[i] > 0]
+            if i not in normals:  # houses do not move: their faces' normals are kept
+                normals[i] = face_normals(verts[i], faces)
             out.append((float(z) + 4.0, self._house_fn(
-                pose, verts[i], (pix[k], front[k]), _HOUSE_FACES[sides[i] > 0], wall, roof,
-                glass, 1.0 - math.exp(-float(z) / haze_m), light)))
+                pose, verts[i], (pix[k], front[k]), faces, wall, roof,
+                glass, 1.0 - math.exp(-float(z) / haze_m), light, normals[i])))
 
     def _house_fn(self, pose, verts, projected, faces, wall, roof, windows, haze: float,
-                  light: Light):
+                  light: Light, normals):
         colours = {"front": wall, "back": wall, "end0": wall, "end1": wall,
                    "roof_f": roof, "roof_b": roof}
 
         def draw(img: np.ndarray) -> None:
             # walls are listed before the roof, so the roof is drawn over them
             shown = draw_solid(img, self.cam, pose, verts, faces, colours, light, haze,
-                               projected=projected)
+                               projected=projected, normals=normals)
             if windows is not None and "front" in shown:
                 glass = lit((70, 60, 50), light.ambient * 1.2, light, haze)
                 for poly in self.cam.polygons(pose, windows[..., 0], windows[..., 1],
@@ -246,7 +256,7 @@ class PropPainter:
                 lay.left_edge + lay.shoulder_m + 0.4)
             ss = np.concatenate([np.linspace(a, min(b, a + 20.0), 8),
                                  np.geomspace(min(b, a + 20.0) + 1.0, b + 1.0, 16) - 1.0])
-            x, y = self.scene.road.to_world(ss, np.full_like(ss, d))
+            x, y = self.scene.geometry.to_world(ss, np.full_like(ss, d))
             level = light.ambient + light.sun * 0.4
             colour = lit((175, 180, 182), level, light, 1.0 - math.exp(-60.0 / haze_m))
             lo = self.cam.polygon(pose, np.concatenate([x, x[::-1]]),
@@ -261,7 +271,7 @@ class PropPainter:
                                             np.array([0.0, 0.6]))
             ok = zc.min(axis=1) > 1.0
             u, v = self.cam.to_pixels(xc[ok], yc[ok], zc[ok])
-            pts = np.stack([np.rint(u * _ONE), np.rint(v * _ONE)], -1).astype(np.int32)
+            pts = self.cam.fixed_grid(u, v)
             width = np.maximum(1, (0.12 * self.cam.fx / zc[ok, 0]).astype(int))
             for w in np.unique(width):  # one polylines call per line width
                 cv2.polylines(img, list(pts[width == w]), False, post, int(w), cv2.LINE_8, _S)
@@ -279,7 +289,7 @@ _HOUSE_FACES = {True: _FACES_LEFT,
 def _house_geometry(scene: Scene) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
     """World vertices (N, 10, 3) of every house, their front windows (n, 4, 3) each, and
     which side of the road they stand on; houses do not move, so this is done once."""
-    h, road = scene.houses, scene.road
+    h, road = scene.houses, scene.geometry
     s, d, w, dep, hgt = (h[k] for k in ("s", "d", "width", "depth", "height"))
     side = np.where(d > 0, 1.0, -1.0)
     ss = np.stack([s - w / 2, s - w / 2, s + w / 2, s + w / 2, s - w / 2, s + w / 2], 1)
@@ -302,14 +312,15 @@ def _house_geometry(scene: Scene) -> tuple[np.ndarray, list[np.ndarray], np.ndar
     return verts, windows, side
 
 
-def _pole_draw(u: np.ndarray, v: np.ndarray, w: float, arm_px, wires, colour, wire_c):
-    foot, top = _pt(u[0] - w / 2, v[0]), _pt(u[0] + w / 2, v[1])
+def _pole_draw(rect: list[int], arm_w: int, arm_px, wires, colour, wire_c):
+    """Draw call for one pole: ``rect`` the fixed-point foot and top corners, ``arm_px`` the
+    cross-arm's three fixed-point points (or None), ``wires`` the wires' polylines."""
+    foot, top = (rect[0], rect[1]), (rect[2], rect[3])
 
     def draw(img: np.ndarray) -> None:
         cv2.rectangle(img, foot, top, colour, -1, cv2.LINE_8, _S)
         if arm_px is not None:
-            cv2.line(img, tuple(int(c) for c in arm_px[0]), tuple(int(c) for c in arm_px[2]),
-                     colour, max(1, int(w * 0.6)), cv2.LINE_AA, _S)
+            cv2.line(img, tuple(arm_px[0]), tuple(arm_px[2]), colour, arm_w, cv2.LINE_AA, _S)
         if wires:
             cv2.polylines(img, wires, False, wire_c, 1, cv2.LINE_AA, _S)
     return draw
@@ -320,29 +331,53 @@ _CLUMPS = ((0.3, -0.25, 0.62, 1), (-0.45, 0.2, 0.5, 0), (0.55, 0.2, 0.42, 1),
            (-0.2, -0.6, 0.4, 1), (-0.6, -0.25, 0.38, 0))
 
 
-def _tree_draw(u: np.ndarray, v: np.ndarray, rp: float, conifer: bool, scale: float,
-               dark, bright, trunk, sun_side: float):
-    """Draw call for one tree: u, v of foot, trunk top and crown centre (or conifer tip)."""
-    u0, v0, v1 = float(u[0]), float(v[0]), float(v[1])
-    w = max(0.5, 0.35 * scale * (1.6 if conifer else 1.0))
+def _tree_shapes(u: np.ndarray, v: np.ndarray, rp: np.ndarray, conifer: np.ndarray,
+                 scale: np.ndarray, sun_side: float) -> list[tuple]:
+    """Fixed-point shapes of n trees from u, v (n, 3) of foot, trunk top and crown centre
+    (or conifer tip): all trees' coordinates are rounded in a few array operations (the
+    same arithmetic, element by element, as one tree at a time)."""
+    u0, v0, v1, u2, v2 = u[:, 0], v[:, 0], v[:, 1], u[:, 2], v[:, 2]
+    w = np.maximum(0.5, 0.35 * scale * np.where(conifer, 1.6, 1.0))
+    rect = np.rint(np.stack([(u0 - w / 2), v0, (u0 + w / 2), v1], 1) * _ONE).astype(int)
+    tri = np.rint(np.stack([u2, v2, u0 - rp, v1, u0 + rp, v1], 1) * _ONE).astype(np.int32)
+    half = np.rint(np.stack([u2, v2, u0 + sun_side * rp, v1, u0, v1], 1) * _ONE).astype(
+        np.int32)
+    disc = [np.rint(u0 * _ONE).astype(int), np.rint(v2 * _ONE).astype(int),
+            (rp * _ONE).astype(int)]
+    for du, dv, k, _ in _CLUMPS:
+        disc += [np.rint((u0 + sun_side * du * rp) * _ONE).astype(int),
+                 np.rint((v2 + dv * rp) * _ONE).astype(int), (k * rp * _ONE).astype(int)]
+    disc_rows = np.stack(disc, 1).tolist()
+    rect_rows, rp_list, con = rect.tolist(), rp.tolist(), conifer.tolist()
+    out = []
+    for k in range(len(rp_list)):
+        x0, y0, x1, y1 = rect_rows[k]
+        if con[k]:
+            out.append((rp_list[k], (x0, y0), (x1, y1), tri[k].reshape(3, 2),
+                        half[k].reshape(3, 2), None))
+        else:
+            out.append((rp_list[k], (x0, y0), (x1, y1), None, None, disc_rows[k]))
+    return out
+
+
+def _tree_draw(shape: tuple, dark, bright, trunk):
+    """Draw call for one tree of :func:`_tree_shapes`."""
+    rp, foot, top, tri, half, disc = shape
     line = cv2.LINE_AA if rp > 6.0 else cv2.LINE_8
 
     def draw(img: np.ndarray) -> None:
-        cv2.rectangle(img, _pt(u0 - w / 2, v0), _pt(u0 + w / 2, v1), trunk, -1, cv2.LINE_8, _S)
-        if conifer:
-            tip = (float(u[2]), float(v[2]))
-            tri = np.array([tip, (u0 - rp, v1), (u0 + rp, v1)])
-            cv2.fillConvexPoly(img, _pts(tri), dark, line, _S)
+        cv2.rectangle(img, foot, top, trunk, -1, cv2.LINE_8, _S)
+        if disc is None:  # a conifer
+            cv2.fillConvexPoly(img, tri, dark, line, _S)
             if rp > 2.0:
-                half = np.array([tip, (u0 + sun_side * rp, v1), (u0, v1)])
-                cv2.fillConvexPoly(img, _pts(half), bright, line, _S)
+                cv2.fillConvexPoly(img, half, bright, line, _S)
             return
-        vc = float(v[2])
-        cv2.circle(img, _pt(u0, vc), int(rp * _ONE), dark, -1, line, _S)
+        cv2.circle(img, (disc[0], disc[1]), disc[2], dark, -1, line, _S)
         if rp <= 2.0:
             return
-        for du, dv, k, colour in _CLUMPS[: 5 if rp > 8.0 else 2]:
-            cv2.circle(img, _pt(u0 + sun_side * du * rp, vc + dv * rp), int(k * rp * _ONE),
+        for j, (_, _, _, colour) in enumerate(_CLUMPS[: 5 if rp > 8.0 else 2]):
+            at = 3 + 3 * j
+            cv2.circle(img, (disc[at], disc[at + 1]), disc[at + 2],
                        bright if colour else dark, -1, line, _S)
     return draw
 

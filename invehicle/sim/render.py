@@ -90,7 +90,8 @@ class Renderer:
         img = np.empty((cam.height, cam.width, 3), np.uint8)
         img[: cam.ground_row] = self.panorama.slice(pose.yaw, light)[: cam.ground_row]
         headlights = max(light.dusk, 0.5 if inside else 0.0)
-        shadows = self.shadows.polygons(pose, s_cam, light, list(state.cars))
+        shadows = self.shadows.by_level(pose, s_cam, light, list(state.cars),
+                                        shift_v=cam.ground_row * PinholeCamera.ONE)
         self.ground.draw(img, pose, s_cam, light, shadows, headlights)
         haze_m = light.haze_reach_m
         self.props.draw_guardrails(img, pose, s_cam, light, haze_m)

@@ -11,11 +11,13 @@ not model that occlusion). Appearance (asphalt tone, marking wear, grass colour)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from .lighting import LightSchedule
 from .road import Road, RoadLayout, generate_road, random_layout
+from .roadgeom import RoadGeometry
 
 __all__ = ["Props", "Tunnel", "Appearance", "Scene", "build_scene", "build_road", "ZONES"]
 
@@ -42,8 +44,8 @@ class Props:
         return self.cols[name]
 
     def window(self, s0: float, s1: float) -> slice:
-        s = self.cols["s"]
-        return slice(int(np.searchsorted(s, s0)), int(np.searchsorted(s, s1)))
+        s = self.cols["s"]  # the method, not np.searchsorted: no wrapper, same answer
+        return slice(int(s.searchsorted(s0)), int(s.searchsorted(s1)))
 
     @staticmethod
     def build(rows: dict[str, list], road: Road) -> Props:
@@ -100,6 +102,11 @@ class Scene:
     tunnels: list[Tunnel]
     guardrails: list[tuple[float, float, int]]  # (s0, s1, side +1 left / -1 right)
     zones: list[tuple[float, str]] = field(default_factory=list)
+
+    @cached_property
+    def geometry(self) -> RoadGeometry:
+        """The road's centre line as the renderer samples it (fast, same values)."""
+        return RoadGeometry(self.road)
 
     @property
     def outer_right(self) -> float:

@@ -24,114 +24,97 @@ __all__ = ["ShadowCaster", "TUNNEL_LEVEL"]
 TUNNEL_LEVEL = 0.16  # artificial light in a tunnel, fraction of full daylight
 _MAX_REACH_M = 40.0
 _CIRCLE = np.linspace(0.0, 2.0 * math.pi, 12, endpoint=False)
+_FWD_SIGNS = np.array([1.0, -1.0, -1.0, 1.0])  # a car's footprint corners, forward and left
+_LEFT_SIGNS = np.array([1.0, 1.0, -1.0, -1.0])
 
 
 class ShadowCaster:
-    """Builds the (projected polygon, mask value) list for one frame."""
+    """Builds the projected shadow polygons of one frame, grouped by light-mask value.
+
+    Trees, poles and houses do not move, so their ground shadows depend only on the light:
+    their world polygons are built once per light (:class:`_StaticShadows`) and each frame
+    only projects those in its window. The values computed are the very ones a per-frame
+    build would give (the same element-wise arithmetic), so the frames stay byte-identical.
+    """
 
     def __init__(self, cam: PinholeCamera, scene: Scene) -> None:
         self.cam, self.scene = cam, scene
+        self._static: _StaticShadows | None = None
 
     def polygons(self, pose: CameraPose, s_cam: float, light: Light,
                  cars: list[CarView]) -> list[tuple[np.ndarray, int]]:
-        out: list[tuple[np.ndarray, int]] = []
+        """(projected polygon, mask value) pairs in image coordinates."""
+        return [(poly, value) for value, polys in
+                self.by_level(pose, s_cam, light, cars).items() for poly in polys]
+
+    def by_level(self, pose: CameraPose, s_cam: float, light: Light, cars: list[CarView],
+                 shift_v: int = 0) -> dict[int, list[np.ndarray]]:
+        """{mask value: polygons, in drawing order}; ``shift_v`` is subtracted from every
+        fixed-point v (the light mask starts at the ground row)."""
+        out: dict[int, list[np.ndarray]] = {}
         crisp = light.sun > 0.15 and light.sun_elev > 0.03
         level = int(LIT * light.shadow_ratio) if crisp else LIT
         if crisp:
-            reach = min(1.0 / math.tan(light.sun_elev), _MAX_REACH_M / 6.0)
-            away = (-math.cos(light.sun_az), -math.sin(light.sun_az))
-            self._trees(out, pose, s_cam, reach, away, light, level)
-            self._poles(out, pose, s_cam, reach, away, level)
-            self._houses(out, pose, s_cam, reach, away, level)
-        self._cars(out, pose, cars, light, level, crisp)
-        self._tunnels(out, pose, s_cam, light)
+            static = self._static
+            if static is None or static.light != light:
+                static = self._static = _StaticShadows(self.scene, light)
+            self._trees(out, pose, s_cam, static, level, shift_v)
+            self._poles(out, pose, s_cam, static, level, shift_v)
+            self._houses(out, pose, s_cam, static, level, shift_v)
+        self._cars(out, pose, cars, light, level, crisp, shift_v)
+        self._tunnels(out, pose, s_cam, light, shift_v)
         return out
 
-    def _add(self, out, pose: CameraPose, x: np.ndarray, y: np.ndarray, value: int) -> None:
-        poly = self.cam.polygon(pose, x, y, 0.0)
-        if poly is not None:
-            out.append((poly, value))
+    @staticmethod
+    def _emit(out: dict[int, list[np.ndarray]], polys: list[np.ndarray], value: int) -> None:
+        if polys:
+            out.setdefault(value, []).extend(polys)
 
-    def _trees(self, out, pose, s_cam, reach, away, light: Light, level: int) -> None:
-        t = self.scene.trees
-        win = t.window(s_cam - 20.0, s_cam + 75.0)
+    def _trees(self, out, pose, s_cam, static: _StaticShadows, level: int,
+               shift_v: int) -> None:
+        win = self.scene.trees.window(s_cam - 20.0, s_cam + 75.0)
         if win.start == win.stop:
             return
-        stretch = min(1.0 / max(math.sin(light.sun_elev), 0.1), 4.0)
-        ax, ay = away
-        r, z = t["crown_r"][win], t["crown_z"][win]
-        shift = np.minimum(z * reach, _MAX_REACH_M)
-        # only shadows that can reach the road or its verges are worth drawing
-        h = self.scene.road.sample(t["s"][win])[2]
-        across = shift * (-np.sin(h) * ax + np.cos(h) * ay)  # towards +d
-        d_shadow = t["d"][win] + across
-        near_road = (d_shadow - r * stretch < self.scene.outer_left + 4.0) & (
-            d_shadow + r * stretch > self.scene.outer_right - 4.0)
-        if not near_road.any():
+        keep = np.nonzero(static.tree_near[win])[0]
+        if not len(keep):
             return
-        keep = np.nonzero(near_road)[0] + win.start
-        r, z, shift = r[near_road][:, None], z[near_road][:, None], shift[near_road][:, None]
-        fx, fy = t["x"][keep][:, None], t["y"][keep][:, None]
-        cx, cy = fx + ax * shift, fy + ay * shift
-        # a crown's shadow is three overlapping blobs (seeded by the tree's shade value),
-        # projected together: rows are (tree, blob)
-        jitter = t["shade"][keep][:, None]
-        xs, ys = [], []
-        for k, (da, db, scale) in enumerate(((0.0, 0.0, 1.0), (0.45, 0.35, 0.7),
-                                              (-0.4, -0.4, 0.65))):
-            sa = da * r * stretch * (0.5 + jitter)
-            sb = db * r * (1.5 - jitter) * (1 if k % 2 else -1)
-            a = np.cos(_CIRCLE)[None, :] * r * stretch * scale + sa  # along the sun direction
-            b = np.sin(_CIRCLE)[None, :] * r * scale + sb
-            xs.append(cx + a * ax - b * ay)
-            ys.append(cy + a * ay + b * ax)
-        for poly in self.cam.polygons(pose, np.concatenate(xs), np.concatenate(ys), 0.0):
-            out.append((poly, level))
-        w = 0.15  # the trunk's thin shadow from its foot to the crown's
-        qx = np.concatenate([fx - ay * w, cx - ay * w, cx + ay * w, fx + ay * w], axis=1)
-        qy = np.concatenate([fy + ax * w, cy + ax * w, cy - ax * w, fy - ax * w], axis=1)
-        for poly in self.cam.polygons(pose, qx, qy, 0.0):
-            out.append((poly, level))
+        keep += win.start
+        # rows are (blob, tree): the three blobs of every kept tree, then the trunks
+        bx = static.blob_x[:, keep].reshape(-1, _CIRCLE.size)
+        by = static.blob_y[:, keep].reshape(-1, _CIRCLE.size)
+        self._emit(out, self.cam.polygons(pose, bx, by, 0.0, shift_v=shift_v), level)
+        self._emit(out, self.cam.polygons(pose, static.trunk_x[keep], static.trunk_y[keep], 0.0,
+                                          shift_v=shift_v), level)
 
-    def _poles(self, out, pose, s_cam, reach, away, level: int) -> None:
-        p = self.scene.poles
-        win = p.window(s_cam - 20.0, s_cam + 90.0)
-        ax, ay = away
-        for i in range(win.start, win.stop):
-            x, y = p["x"][i], p["y"][i]
-            length = min(p["height"][i] * reach, _MAX_REACH_M)
-            ex, ey = x + ax * length, y + ay * length
-            w = 0.13
-            self._add(out, pose, np.array([x - ay * w, ex - ay * w, ex + ay * w, x + ay * w]),
-                      np.array([y + ax * w, ey + ax * w, ey - ax * w, y - ax * w]), level)
-
-    def _houses(self, out, pose, s_cam, reach, away, level: int) -> None:
-        h = self.scene.houses
-        win = h.window(s_cam - 30.0, s_cam + 100.0)
+    def _poles(self, out, pose, s_cam, static: _StaticShadows, level: int,
+               shift_v: int) -> None:
+        win = self.scene.poles.window(s_cam - 20.0, s_cam + 90.0)
         if win.start == win.stop:
             return
-        s, d = h["s"][win], h["d"][win]
-        hw, hd = h["width"][win][:, None] / 2, h["depth"][win][:, None] / 2
-        side = np.where(d > 0, 1.0, -1.0)[:, None]
-        ss = s[:, None] + hw * np.array([-1.0, 1.0, 1.0, -1.0])
-        dd = d[:, None] + side * hd * np.array([-1.0, -1.0, 1.0, 1.0])
-        x, y = self.scene.road.to_world(ss, dd)  # footprints, all houses at once
-        shift = np.minimum(h["height"][win] * reach, _MAX_REACH_M)
-        sx, sy = _prism_shadow(x, y, away[0] * shift, away[1] * shift)
-        for poly in self.cam.polygons(pose, sx, sy, 0.0):
-            out.append((poly, level))
+        self._emit(out, self.cam.polygons(pose, static.pole_x[win], static.pole_y[win], 0.0,
+                                          ordered=True, shift_v=shift_v), level)
+
+    def _houses(self, out, pose, s_cam, static: _StaticShadows, level: int,
+                shift_v: int) -> None:
+        win = self.scene.houses.window(s_cam - 30.0, s_cam + 100.0)
+        if win.start == win.stop:
+            return
+        a, b = win.start, win.stop
+        sx = np.concatenate([static.house_x[a:b], static.prism_x[4 * a:4 * b]])
+        sy = np.concatenate([static.house_y[a:b], static.prism_y[4 * a:4 * b]])
+        self._emit(out, self.cam.polygons(pose, sx, sy, 0.0, shift_v=shift_v), level)
 
     def _cars(self, out, pose, cars: list[CarView], light: Light, level: int,
-              crisp: bool) -> None:
+              crisp: bool, shift_v: int) -> None:
         if not cars:
             return
-        heading = np.array([c.heading for c in cars])[:, None]
-        cx, cy = np.array([c.x for c in cars])[:, None], np.array([c.y for c in cars])[:, None]
-        hl = np.array([c.length / 2 + 0.1 for c in cars])[:, None]
-        hw = np.array([c.width / 2 + 0.05 for c in cars])[:, None]
-        fx, fy = hl * np.array([1.0, -1.0, -1.0, 1.0]), hw * np.array([1.0, 1.0, -1.0, -1.0])
-        x = cx + fx * np.cos(heading) - fy * np.sin(heading)
-        y = cy + fx * np.sin(heading) + fy * np.cos(heading)
+        cols = np.array([(c.heading, c.x, c.y, c.length / 2 + 0.1, c.width / 2 + 0.05)
+                         for c in cars]).T[:, :, None]
+        heading, cx, cy, hl, hw = cols
+        fx, fy = hl * _FWD_SIGNS, hw * _LEFT_SIGNS
+        cos, sin = np.cos(heading), np.sin(heading)
+        x = cx + fx * cos - fy * sin
+        y = cy + fx * sin + fy * cos
         if crisp:
             near = (cx[:, 0] - pose.x) ** 2 + (cy[:, 0] - pose.y) ** 2 < 90.0 ** 2
             if near.any():
@@ -139,13 +122,11 @@ class ShadowCaster:
                 reach = np.minimum(height * 0.6 / math.tan(light.sun_elev), 12.0)
                 sx, sy = _prism_shadow(x[near], y[near], -math.cos(light.sun_az) * reach,
                                        -math.sin(light.sun_az) * reach)
-                for poly in self.cam.polygons(pose, sx, sy, 0.0):
-                    out.append((poly, level))
-        contact = int(LIT * 0.35)
-        for poly in self.cam.polygons(pose, x, y, 0.0):  # contact shadows, in one step
-            out.append((poly, contact))
+                self._emit(out, self.cam.polygons(pose, sx, sy, 0.0, shift_v=shift_v), level)
+        contact = int(LIT * 0.35)  # contact shadows, in one step
+        self._emit(out, self.cam.polygons(pose, x, y, 0.0, shift_v=shift_v), contact)
 
-    def _tunnels(self, out, pose, s_cam: float, light: Light) -> None:
+    def _tunnels(self, out, pose, s_cam: float, light: Light, shift_v: int) -> None:
         scene = self.scene
         lamp = int(min(LIT, LIT * TUNNEL_LEVEL / max(light.ground_level, 1e-3)))
         # under a bridge the sky still lights the road from both sides: a deep shadow
@@ -160,9 +141,83 @@ class ShadowCaster:
             ss = np.linspace(s0, s1, max(2, int((s1 - s0) / 10.0) + 1))
             right = scene.outer_right - 3.0
             left = scene.outer_left + 3.0
-            xr, yr = scene.road.to_world(ss, np.full_like(ss, right))
-            xl, yl = scene.road.to_world(ss[::-1], np.full_like(ss, left))
-            self._add(out, pose, np.concatenate([xr, xl]), np.concatenate([yr, yl]), value)
+            xr, yr = scene.geometry.to_world(ss, np.full_like(ss, right))
+            xl, yl = scene.geometry.to_world(ss[::-1], np.full_like(ss, left))
+            poly = self.cam.polygon(pose, np.concatenate([xr, xl]), np.concatenate([yr, yl]),
+                                    0.0)
+            if poly is not None:
+                if shift_v:
+                    poly[:, 1] -= shift_v
+                self._emit(out, [poly], value)
+
+
+class _StaticShadows:
+    """World ground polygons of every tree, pole and house shadow of a scene under one light
+    (rebuilt when the light changes, every few seconds of drive)."""
+
+    def __init__(self, scene: Scene, light: Light) -> None:
+        self.light = light
+        reach = min(1.0 / math.tan(light.sun_elev), _MAX_REACH_M / 6.0)
+        ax, ay = -math.cos(light.sun_az), -math.sin(light.sun_az)
+        self._build_trees(scene, light, reach, ax, ay)
+        self._build_poles(scene, reach, ax, ay)
+        self._build_houses(scene, reach, ax, ay)
+
+    def _build_trees(self, scene: Scene, light: Light, reach: float, ax: float,
+                     ay: float) -> None:
+        t = scene.trees
+        stretch = min(1.0 / max(math.sin(light.sun_elev), 0.1), 4.0)
+        r, z = t["crown_r"], t["crown_z"]
+        shift = np.minimum(z * reach, _MAX_REACH_M)
+        # only shadows that can reach the road or its verges are worth drawing
+        h = scene.geometry.sample(t["s"])[2]
+        across = shift * (-np.sin(h) * ax + np.cos(h) * ay)  # towards +d
+        d_shadow = t["d"] + across
+        self.tree_near = (d_shadow - r * stretch < scene.outer_left + 4.0) & (
+            d_shadow + r * stretch > scene.outer_right - 4.0)
+        r, shift = r[:, None], shift[:, None]
+        fx, fy = t["x"][:, None], t["y"][:, None]
+        cx, cy = fx + ax * shift, fy + ay * shift
+        # a crown's shadow is three overlapping blobs (seeded by the tree's shade value)
+        jitter = t["shade"][:, None]
+        xs, ys = [], []
+        for k, (da, db, scale) in enumerate(((0.0, 0.0, 1.0), (0.45, 0.35, 0.7),
+                                              (-0.4, -0.4, 0.65))):
+            sa = da * r * stretch * (0.5 + jitter)
+            sb = db * r * (1.5 - jitter) * (1 if k % 2 else -1)
+            a = np.cos(_CIRCLE)[None, :] * r * stretch * scale + sa  # along the sun direction
+            b = np.sin(_CIRCLE)[None, :] * r * scale + sb
+            xs.append(cx + a * ax - b * ay)
+            ys.append(cy + a * ay + b * ax)
+        self.blob_x, self.blob_y = np.stack(xs), np.stack(ys)  # (blob, tree, vertex)
+        w = 0.15  # the trunk's thin shadow from its foot to the crown's
+        self.trunk_x = np.concatenate([fx - ay * w, cx - ay * w, cx + ay * w, fx + ay * w],
+                                      axis=1)
+        self.trunk_y = np.concatenate([fy + ax * w, cy + ax * w, cy - ax * w, fy - ax * w],
+                                      axis=1)
+
+    def _build_poles(self, scene: Scene, reach: float, ax: float, ay: float) -> None:
+        p = scene.poles
+        x, y = p["x"], p["y"]
+        length = np.minimum(p["height"] * reach, _MAX_REACH_M)
+        ex, ey = x + ax * length, y + ay * length
+        w = 0.13
+        self.pole_x = np.stack([x - ay * w, ex - ay * w, ex + ay * w, x + ay * w], axis=1)
+        self.pole_y = np.stack([y + ax * w, ey + ax * w, ey - ax * w, y - ax * w], axis=1)
+
+    def _build_houses(self, scene: Scene, reach: float, ax: float, ay: float) -> None:
+        h = scene.houses
+        s, d = h["s"], h["d"]
+        hw, hd = h["width"][:, None] / 2, h["depth"][:, None] / 2
+        side = np.where(d > 0, 1.0, -1.0)[:, None]
+        ss = s[:, None] + hw * np.array([-1.0, 1.0, 1.0, -1.0])
+        dd = d[:, None] + side * hd * np.array([-1.0, -1.0, 1.0, 1.0])
+        x, y = scene.geometry.to_world(ss, dd)  # footprints
+        shift = np.minimum(h["height"] * reach, _MAX_REACH_M)
+        sx, sy = _prism_shadow(x, y, ax * shift, ay * shift)
+        n = len(s)
+        self.house_x, self.house_y = sx[:n], sy[:n]
+        self.prism_x, self.prism_y = sx[n:], sy[n:]
 
 
 def _prism_shadow(x: np.ndarray, y: np.ndarray, tx: np.ndarray,

@@ -116,13 +116,17 @@ class Panorama:
         cu = (-light.sun_az * fx) % hw
         cv_ = (cam.horizon_v - cam.fy * math.tan(max(light.sun_elev, -0.05))) / 2.0
         half = int(0.9 * fx)
-        cols = (np.arange(-half, half) + int(cu)) % hw
+        c0 = (int(cu) - half) % hw  # the glow's columns, wrapping at 360 degrees
         du = np.arange(-half, half, dtype=np.float32)[None, :]
         dv = (np.arange(hr, dtype=np.float32) - cv_)[:, None]
         glow = np.exp(-(du * du + dv * dv) / (0.25 * fx) ** 2) * (0.25 + 0.75 * light.sun)
         colour = np.array([170, 225, 255.0], np.float32) if light.sun_elev > 0.2 else np.array(
             [90, 170, 255.0], np.float32)
-        sky[:, cols] += glow[..., None] * colour * 0.9
+        add = glow[..., None] * colour * 0.9
+        first = min(2 * half, hw - c0)  # in place, in at most two slices (no duplicate column)
+        sky[:, c0:c0 + first] += add[:, :first]
+        if first < 2 * half:
+            sky[:, :2 * half - first] += add[:, first:]
 
     def _fill_hill(self, image: np.ndarray, prof: np.ndarray, colour) -> None:
         cam = self.cam

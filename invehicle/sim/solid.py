@@ -15,8 +15,8 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
-__all__ = ["box_vertices", "BOX_FACES", "face_level", "draw_solid", "draw_solids",
-           "local_to_world"]
+__all__ = ["box_vertices", "BOX_FACES", "face_level", "face_normals", "draw_solid",
+           "draw_solids", "local_to_world"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
 # every face is listed counter-clockwise as seen from outside
@@ -44,11 +44,24 @@ def box_vertices(x: float, y: float, heading: float, rear: float, front: float, 
     return np.stack([wx, wy, wz], 1)
 
 
-def face_level(normal: np.ndarray, light: Light) -> float:
-    """Light on a face with unit outward ``normal``: sky light from above plus direct sun."""
+_SUN: tuple = (None, None)  # (light, its sun direction): one tuple, swapped atomically
+
+
+def _sun_vector(light: Light) -> np.ndarray:
+    global _SUN
+    cached = _SUN
+    if cached[0] is light:
+        return cached[1]
     ce = math.cos(light.sun_elev)
     sun = np.array([ce * math.cos(light.sun_az), ce * math.sin(light.sun_az),
                     math.sin(light.sun_elev)])
+    _SUN = (light, sun)
+    return sun
+
+
+def face_level(normal: np.ndarray, light: Light) -> float:
+    """Light on a face with unit outward ``normal``: sky light from above plus direct sun."""
+    sun = _sun_vector(light)
     sky = light.ambient * (0.62 + 0.38 * normal[2])
     return float(sky + light.sun * max(0.0, float(normal @ sun)))
 
@@ -56,43 +69,68 @@ def face_level(normal: np.ndarray, light: Light) -> float:
 class _FaceTable:
     """Index arrays of a faces dict, computed once per dict (faces are a few fixed shapes)."""
 
-    __slots__ = ("names", "lists", "first")
+    __slots__ = ("names", "lists", "first", "index")
 
     def __init__(self, faces: dict[str, tuple[int, ...]]) -> None:
         self.names = list(faces)
         self.lists = [list(faces[n]) for n in self.names]
         self.first = np.array([[f[0], f[1], f[2]] for f in self.lists])
+        self.index = [np.array(f) for f in self.lists]
 
 
 _TABLES: dict[tuple, _FaceTable] = {}  # one entry per distinct shape (a handful)
+_BY_ID: dict[int, tuple[dict, _FaceTable]] = {}  # the same, found by the dict's identity
 
 
 def _table(faces: dict[str, tuple[int, ...]]) -> _FaceTable:
+    hit = _BY_ID.get(id(faces))
+    if hit is not None and hit[0] is faces:
+        return hit[1]
     key = tuple(faces.items())
     table = _TABLES.get(key)
     if table is None:
         table = _TABLES[key] = _FaceTable(faces)
+    if len(_BY_ID) < 256:  # the faces dicts are module constants; keep them alive here
+        _BY_ID[id(faces)] = (faces, table)
     return table
+
+
+def face_normals(verts: np.ndarray, faces: dict[str, tuple[int, ...]]):
+    """(a point of each face, its outward unit normal), for a solid's faces (pass them to
+    :func:`draw_solids` for solids that do not move)."""
+    table = _table(faces)
+    p0 = verts[table.first[:, 0]]
+    a = verts[table.first[:, 1]] - p0
+    b = verts[table.first[:, 2]] - p0
+    n = np.empty_like(a)
+    n[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    n[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    n[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    n /= np.maximum(np.sqrt((n * n).sum(axis=1)), 1e-9)[:, None]
+    return p0, n
 
 
 def draw_solid(img: np.ndarray, cam: PinholeCamera, pose: CameraPose, verts: np.ndarray,
                faces: dict[str, tuple[int, ...]], colours: dict[str, tuple], light: Light,
                haze: float, shade: float = 1.0,
-               projected: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+               projected: tuple[np.ndarray, np.ndarray] | None = None,
+               normals: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Draw one solid's camera-facing faces; returns their outward unit normals by name.
 
     ``colours`` maps face name (or "*") to a base BGR colour; ``shade`` scales the light (e.g.
     inside a tunnel). Faces with no colour are skipped but still reported. ``projected``: the
-    vertices' fixed-point pixels and in-front flags, if the caller projected them already.
+    vertices' fixed-point pixels and in-front flags, if the caller projected them already;
+    ``normals``: :func:`face_normals` of the solid, if the caller keeps them.
     """
     return draw_solids(img, cam, pose, [(verts, faces, colours)], light, haze, shade,
-                       projected)[0]
+                       projected, None if normals is None else [normals])[0]
 
 
 def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
                 solids: list[tuple[np.ndarray, dict[str, tuple[int, ...]], dict[str, tuple]]],
                 light: Light, haze: float, shade: float = 1.0,
                 projected: tuple[np.ndarray, np.ndarray] | None = None,
+                normals: list[tuple[np.ndarray, np.ndarray]] | None = None,
                 ) -> list[dict[str, np.ndarray]]:
     """Draw several solids in order (lower ones first); all their vertices are projected in
     one step and every face's normal and facing test is vectorised (plain array arithmetic:
@@ -102,38 +140,28 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
         allv = np.concatenate([v for v, _, _ in solids]) if len(solids) > 1 else solids[0][0]
         xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
         u, v = cam.to_pixels(xc, yc, zc)
-        pix = np.empty((len(allv), 2), np.int32)
-        pix[:, 0] = np.rint(u * cam.ONE)
-        pix[:, 1] = np.rint(v * cam.ONE)
+        pix = cam.fixed_grid(u, v)
         front = zc >= NEAR_M
     else:
         pix, front = projected
     eye = np.array([pose.x, pose.y, cam.h])
     out, base_index = [], 0
-    for verts, faces, colours in solids:
+    for s, (verts, faces, colours) in enumerate(solids):
         table = _table(faces)
-        p0 = verts[table.first[:, 0]]
-        a = verts[table.first[:, 1]] - p0
-        b = verts[table.first[:, 2]] - p0
-        n = np.empty_like(a)
-        n[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-        n[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-        n[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-        n /= np.maximum(np.sqrt((n * n).sum(axis=1)), 1e-9)[:, None]
+        p0, n = face_normals(verts, faces) if normals is None else normals[s]
         facing = ((p0 - eye) * n).sum(axis=1) < 0.0  # any point of a face's plane will do
         shown: dict[str, np.ndarray] = {}
-        for k in np.nonzero(facing)[0]:
+        for k in np.nonzero(facing)[0].tolist():
             name = table.names[k]
             shown[name] = n[k]
             colour = colours.get(name, colours.get("*"))
             if colour is None:
                 continue
-            sel = table.lists[k]
-            idx = [base_index + i for i in sel]
+            idx = table.index[k] + base_index if base_index else table.index[k]
             if front[idx].all():
                 poly = pix[idx]
             else:
-                pts = verts[sel]
+                pts = verts[table.lists[k]]
                 poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
                 if poly is None:
                     continue

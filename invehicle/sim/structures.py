@@ -47,7 +47,7 @@ class StructurePainter:
         return out
 
     def _depth(self, pose: CameraPose, s: float) -> float:
-        x, y, _ = self.scene.road.sample(s)
+        x, y, _ = self.scene.geometry.sample(s)
         _, _, zc = self.cam.to_camera(pose, np.atleast_1d(x), np.atleast_1d(y), 0.0)
         return float(zc[0])
 
@@ -72,20 +72,42 @@ class StructurePainter:
         lamp = (120, 215, 255) if tunnel.kind == "tunnel" else None
         cap = b < tunnel.s1  # the exit is beyond view: close the tube
 
+        strips = [(profile[k], profile[k + 1], colours[k]) for k in range(len(profile) - 1)]
+        strips += [((wr + 0.02, 0.4), (wr + 0.02, 2.6), tiles),
+                   ((wl - 0.02, 0.4), (wl - 0.02, 2.6), tiles)]
+
         def draw(img: np.ndarray) -> None:
-            for k in range(len(profile) - 1):
-                self._strip(img, pose, ss, profile[k], profile[k + 1], colours[k])
-            self._strip(img, pose, ss, (wr + 0.02, 0.4), (wr + 0.02, 2.6), tiles)
-            self._strip(img, pose, ss, (wl - 0.02, 0.4), (wl - 0.02, 2.6), tiles)
+            self._strips(img, pose, ss, strips)
             if cap:
                 self._cap(img, pose, b, profile, ceiling)
             if lamp is not None:
                 self._lamps(img, pose, a, b, h, lamp)
         return draw
 
+    def _strips(self, img, pose, ss: np.ndarray, strips) -> None:
+        """:meth:`_strip` for several strips along the same stations, projected together
+        (each strip's polygon and drawing order as one call each would give)."""
+        road, n = self.scene.geometry, len(ss)
+        rev = ss[::-1]
+        s_all = np.concatenate([np.concatenate([ss, rev]) for _ in strips])
+        d_all = np.concatenate([np.concatenate([np.full(n, p0[0]), np.full(n, p1[0])])
+                                for p0, p1, _ in strips])
+        z_all = np.concatenate([np.concatenate([np.full(n, p0[1]), np.full(n, p1[1])])
+                                for p0, p1, _ in strips])
+        x, y = road.to_world(s_all, d_all)
+        k = len(strips)
+        polys = self.cam.polygons(pose, x.reshape(k, 2 * n), y.reshape(k, 2 * n),
+                                  z_all.reshape(k, 2 * n), ordered=True)
+        if len(polys) == k:
+            for poly, (_, _, colour) in zip(polys, strips, strict=True):
+                cv2.fillPoly(img, [poly], colour, cv2.LINE_AA, _S)
+            return
+        for p0, p1, colour in strips:  # one is wholly behind the camera: one by one
+            self._strip(img, pose, ss, p0, p1, colour)
+
     def _strip(self, img, pose, ss: np.ndarray, p0: tuple[float, float],
                p1: tuple[float, float], colour) -> None:
-        road = self.scene.road
+        road = self.scene.geometry
         x0, y0 = road.to_world(ss, np.full_like(ss, p0[0]))
         x1, y1 = road.to_world(ss[::-1], np.full_like(ss, p1[0]))
         poly = self.cam.polygon(pose, np.concatenate([x0, x1]), np.concatenate([y0, y1]),
@@ -96,22 +118,24 @@ class StructurePainter:
     def _cap(self, img, pose, s: float, profile, colour) -> None:
         d = np.array([p[0] for p in profile])
         z = np.array([p[1] for p in profile])
-        x, y = self.scene.road.to_world(np.full(len(d), s), d)
+        x, y = self.scene.geometry.to_world(np.full(len(d), s), d)
         poly = self.cam.polygon(pose, x, y, z)
         if poly is not None:
             cv2.fillPoly(img, [poly], colour, cv2.LINE_AA, _S)
 
     def _lamps(self, img, pose, a: float, b: float, h: float, colour) -> None:
-        road, cam = self.scene.road, self.cam
+        road, cam = self.scene.geometry, self.cam
         first = math.ceil(a / 12.0) * 12.0
-        for s in np.arange(first, b, 12.0):
-            for d in (self.wall_r + 1.9, self.wall_l - 1.9):
-                ss = np.array([s - 0.8, s + 0.8, s + 0.8, s - 0.8])
-                dd = np.array([d - 0.15, d - 0.15, d + 0.15, d + 0.15])
-                x, y = road.to_world(ss, dd)
-                poly = cam.polygon(pose, x, y, np.full(4, h - 0.05))
-                if poly is not None:
-                    cv2.fillConvexPoly(img, poly, colour, cv2.LINE_AA, _S)
+        stations = np.arange(first, b, 12.0)
+        if not len(stations):
+            return
+        # every lamp (station, then right and left wall) projected in one step, in order
+        ss = np.repeat(stations, 2)[:, None] + np.array([-0.8, 0.8, 0.8, -0.8])
+        sides = np.tile(np.array([self.wall_r + 1.9, self.wall_l - 1.9]), len(stations))
+        dd = sides[:, None] + np.array([-0.15, -0.15, 0.15, 0.15])
+        x, y = road.to_world(ss, dd)
+        for poly in cam.polygons(pose, x, y, h - 0.05, ordered=True):
+            cv2.fillConvexPoly(img, poly, colour, cv2.LINE_AA, _S)
 
     # --- portal ----------------------------------------------------------------------------
     def _portal_fn(self, pose: CameraPose, tunnel: Tunnel, light: Light, z: float,
@@ -152,5 +176,5 @@ class StructurePainter:
     def _outline(self, pose: CameraPose, s: float, pts: list[tuple[float, float]]):
         d = np.array([p[0] for p in pts])
         z = np.array([p[1] for p in pts])
-        x, y = self.scene.road.to_world(np.full(len(d), s), d)
+        x, y = self.scene.geometry.to_world(np.full(len(d), s), d)
         return self.cam.polygon(pose, x, y, z)

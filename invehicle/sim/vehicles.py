@@ -39,12 +39,15 @@ class VehiclePainter:
                 lights_on: float, shade_of) -> list[Drawable]:
         self.glows = []
         out: list[Drawable] = []
-        for car in cars:
-            xc, _, zc = self.cam.to_camera(pose, np.array([car.x]), np.array([car.y]), 0.0)
-            z = float(zc[0])
+        if not cars:
+            return out
+        # every car's position projected in one step (the same values as one at a time)
+        xcs, _, zcs = self.cam.to_camera(pose, np.array([c.x for c in cars]),
+                                         np.array([c.y for c in cars]), 0.0)
+        for car, x_cam, z in zip(cars, xcs.tolist(), zcs.tolist(), strict=True):
             if z < -car.length or z > 260.0:
                 continue
-            u = self.cam.cx + self.cam.fx * float(xc[0]) / max(z, 0.5)
+            u = self.cam.cx + self.cam.fx * x_cam / max(z, 0.5)
             if z > 2.0 and not -0.8 * self.cam.width < u < 1.8 * self.cam.width:
                 continue
             out.append((max(z, 0.1), self._car_fn(pose, car, z, light, haze_m, lights_on,

@@ -15,8 +15,7 @@ from invehicle.model.deep_steering import DeepSteering
 from invehicle.model.export import check_onnx, export_checkpoint
 from invehicle.model.norm import Normaliser
 from invehicle.model.pilotnet import PilotNet
-from invehicle.model.preprocess import to_tensor
-from invehicle.model.streaming import StreamingPredictor, preprocess_of
+from invehicle.model.streaming import FusedStep, StreamingPredictor, preprocess_of
 
 from .helpers import tiny_config
 
@@ -41,11 +40,9 @@ def test_onnx_streams_a_drive_like_the_predictor(tmp_path: Path) -> None:
     session = ort.InferenceSession(str(export_checkpoint(ckpt, tmp_path / "m.onnx")),
                                    providers=["CPUExecutionProvider"])
     predictor = StreamingPredictor(model, NORM)
-    step = predictor._step
-    feeds = {f"cache{i}": c.numpy() for i, c in enumerate(step.initial_caches(step.mean))}
-    s = model.initial_state(1)
-    feeds.update(conv_h=s.conv_h.numpy(), conv_c=s.conv_c.numpy(), lstm_h=s.lstm_h.numpy(),
-                 lstm_c=s.lstm_c.numpy(), y_prev=s.y.numpy())
+    fused = FusedStep(model, NORM, pixels=True)
+    feeds = {n: t.numpy() for n, t in zip(fused.state_names(), fused.initial_states(),
+                                         strict=True)}
     rng = np.random.default_rng(0)
     prev, valid = np.zeros((1, 3), np.float32), np.zeros((1, 1), bool)
     out_names = [o.name for o in session.get_outputs()]
@@ -53,8 +50,8 @@ def test_onnx_streams_a_drive_like_the_predictor(tmp_path: Path) -> None:
         image = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
         state = (9.0 + k * 0.1, 0.2, 0.01 * k)
         want = predictor.step(image, state)
-        frame = to_tensor(preprocess_of(model).apply(image))[None].numpy()
-        got = dict(zip(out_names, session.run(None, {"frame": frame, "prev_state": prev,
+        pixels = preprocess_of(model).apply(image)[None]
+        got = dict(zip(out_names, session.run(None, {"image": pixels, "prev_state": prev,
                                                      "prev_valid": valid, **feeds}),
                        strict=True))
         ready = k + 1 >= model.config.receptive_frames
@@ -63,8 +60,8 @@ def test_onnx_streams_a_drive_like_the_predictor(tmp_path: Path) -> None:
                 feeds[name] = got[f"{name}_out"]
         prev, valid = np.array([state], np.float32), np.ones((1, 1), bool)
         if ready:
-            np.testing.assert_allclose(got["state"][0, 2], want.angle_rad, atol=1e-4)
-            np.testing.assert_allclose(got["state"][0, 0], want.speed_mps, atol=1e-4)
+            np.testing.assert_allclose(got["state"][0, 2], want.angle_rad, atol=1e-5)
+            np.testing.assert_allclose(got["state"][0, 0], want.speed_mps, atol=1e-5)
 
 
 def test_pilotnet_and_cli(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -8,10 +8,17 @@ per-frame work of the reader, on one core, several times (best and median):
   (unknown IDs and bad lengths are rejected early, so they are cheap);
 * pipeline, decoded only: just the frames that are accepted, i.e. every frame a known message
   that is checked, decoded and mapped to fields: the worst case per frame;
-* reference: plain cantools decode of the same accepted frames, no checks.
+* reference: plain cantools decode of the same accepted frames, no checks;
+* end to end (see below).
 
 The bus limit is 7,407 frames/s (classic CAN at 1 Mbit/s, 8-byte frames, worst-case bit
 stuffing); ``ratio_to_bus_limit`` is the decoded-only rate over it (the conservative figure).
+
+End to end, file in, text out: ``invehicle decode LOG --dbc DBC`` (every message and signal,
+with E2E checks) against ``python -m cantools decode --single-line DBC < LOG`` (the same
+decoding, no checks), each a fresh process, the CPU time of the process (user + system, so a
+busy machine slows neither more than the other) and its wall time, median of the repeats.
+``ratio_to_cantools`` is cantools' CPU time over ours: at least 1 means as fast or faster.
 
     .venv/bin/python tools/bench/bus.py [--log FILE] [--repeats N] [--json] [--out FILE]
 """
@@ -20,9 +27,15 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import gzip
 import json
+import os
+import resource
+import shutil
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -73,6 +86,46 @@ def _cantools(profile, frames):
 
 
 
+def _child_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _run_timed(argv: list[str], stdin: Path | None) -> tuple[float, float]:
+    """(CPU s, wall s) of one process, its output thrown away."""
+    cpu, wall = _child_cpu(), time.perf_counter()
+    with open(stdin or os.devnull, "rb") as source:
+        subprocess.run(argv, stdin=source, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, check=True)
+    return _child_cpu() - cpu, time.perf_counter() - wall
+
+
+def end_to_end(log: Path, dbc: Path, repeats: int) -> dict:
+    """invehicle decode --dbc against python -m cantools decode, file in, text out."""
+    with tempfile.TemporaryDirectory() as tmp:
+        plain = Path(tmp) / "log.txt"  # cantools reads candump -L text on stdin, not .gz
+        opener = gzip.open if log.suffix == ".gz" else open
+        with opener(log, "rb") as src, plain.open("wb") as dst:
+            shutil.copyfileobj(src, dst)
+        frames = sum(1 for line in plain.open("rb") if line.strip())
+        commands = {
+            "invehicle decode --dbc": ([sys.executable, "-m", "invehicle.cli", "decode",
+                                        str(plain), "--dbc", str(dbc)], None),
+            "python -m cantools decode": ([sys.executable, "-m", "cantools", "decode",
+                                           "--no-strict", "--single-line", str(dbc)], plain),
+        }
+        rows = {}
+        for name, (argv, stdin) in commands.items():
+            runs = [_run_timed(argv, stdin) for _ in range(repeats)]
+            cpu = statistics.median(r[0] for r in runs)
+            wall = statistics.median(r[1] for r in runs)
+            rows[name] = {"frames": frames, "cpu_s": cpu, "wall_s": wall,
+                          "fps_cpu": frames / cpu, "us_per_frame_cpu": 1e6 * cpu / frames}
+    ours, theirs = rows["invehicle decode --dbc"], rows["python -m cantools decode"]
+    return {"dbc": str(dbc), "rows": rows, "ratio_to_cantools": theirs["cpu_s"] / ours["cpu_s"],
+            "wall_ratio_to_cantools": theirs["wall_s"] / ours["wall_s"]}
+
+
 def measure(log: Path, vehicle: str, channel: str, repeats: int) -> dict:
     pinned = pin_one_core()
     profile = load_profile(vehicle)
@@ -91,7 +144,7 @@ def measure(log: Path, vehicle: str, channel: str, repeats: int) -> dict:
         times = _timed(fn, repeats)
         rows[name] = {"frames": n, "best_s": min(times), "median_s": statistics.median(times),
                       "fps_best": n / min(times), "fps_median": n / statistics.median(times)}
-    rows["python-can log parsing (reference)"] = {
+    rows["log parsing, LogReader (reference)"] = {
         "frames": len(frames), "best_s": parse_s, "median_s": parse_s,
         "fps_best": len(frames) / parse_s, "fps_median": len(frames) / parse_s}
     worst = rows["pipeline, decoded only"]
@@ -120,6 +173,17 @@ def table(result: dict) -> str:
     lines.append(f"bus limit {BUS_LIMIT_FPS:,.0f} frames/s (1 Mbit/s, worst-case stuffing); "
                  f"decoded-only {result['us_per_frame_decoded']:.1f} us/frame = "
                  f"{result['ratio_to_bus_limit']:.1f}x the bus limit on one core")
+    e2e = result.get("end_to_end")
+    if e2e:
+        lines.append("")
+        lines.append(f"end to end, file in, text out ({Path(e2e['dbc']).name}; CPU time of the "
+                     f"process, median)")
+        lines.append(f"{'command':<36} {'frames':>8} {'CPU s':>8} {'us/frame':>9} {'wall s':>8}")
+        for name, row in e2e["rows"].items():
+            lines.append(f"{name:<36} {row['frames']:>8,} {row['cpu_s']:>8.2f} "
+                         f"{row['us_per_frame_cpu']:>9.1f} {row['wall_s']:>8.2f}")
+        lines.append(f"ratio to cantools: {e2e['ratio_to_cantools']:.2f}x (CPU), "
+                     f"{e2e['wall_ratio_to_cantools']:.2f}x (wall); at least 1 = as fast")
     return "\n".join(lines)
 
 
@@ -129,6 +193,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--vehicle", default="toyota_rav4")
     parser.add_argument("--channel", default="can0", help="the vehicle-bus channel in the log")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--dbc", type=Path, default=None,
+                        help="DBC of the end-to-end row (default: the profile's)")
+    parser.add_argument("--no-end-to-end", action="store_true",
+                        help="skip the end-to-end row (two processes per repeat)")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     parser.add_argument("--out", type=Path, help="also write the JSON result here")
     args = parser.parse_args(argv)
@@ -138,6 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     if not log.is_file():
         parser.error(f"{log}: log file not found")
     result = measure(log, args.vehicle, args.channel, args.repeats)
+    if not args.no_end_to_end:
+        dbc = args.dbc or load_profile(args.vehicle).dbc_path
+        result["end_to_end"] = end_to_end(log, dbc, args.repeats)
     print(table(result))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -10,6 +10,12 @@ crop/resize is included) one at a time to
   the cache does;
 * ``ConvRecomputePredictor`` ("conv_recompute"): only the ST-Conv stack re-run over the clip,
   the recurrences stepped once (the cache's saving on the convolutions alone);
+* "streaming_eager": the same step as "streaming" without the frozen TorchScript graph
+  (``StreamingPredictor(jit=False)``), and "streaming_v1": the step as it was before it was
+  fused (``StreamStep``: 3-D convolutions over a concatenated window, eager), the baseline the
+  fused step is measured against in the same run;
+* "onnx": the exported step on ONNX Runtime, one thread (``OnnxStreamingPredictor``, what
+  ``invehicle run --engine onnx`` runs; the model is exported to a temporary file first);
 
 after the warm-up frames, and reports per-frame latency (mean, p50, p99), frames/s and the
 ratio of the medians (the means are shown too; on a shared machine they carry other processes'
@@ -32,21 +38,59 @@ import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from invehicle.model.checkpoint import save_checkpoint
 from invehicle.model.config import preset
 from invehicle.model.deep_steering import DeepSteering
+from invehicle.model.export import export_checkpoint
 from invehicle.model.norm import Normaliser
 from invehicle.model.pilotnet import PilotNet
 from invehicle.model.streaming import (
     ClipRecomputePredictor,
     ConvRecomputePredictor,
     StreamingPredictor,
+    StreamStep,
 )
+from invehicle.runtime.onnx_predictor import OnnxStreamingPredictor
+
+MODES = ("streaming", "streaming_eager", "streaming_v1", "onnx", "conv_recompute", "full_clip")
+
+
+class _StreamingV1(StreamingPredictor):
+    """The streaming step before it was fused: StreamStep (3-D convolutions over the cached
+    window, the recurrences as separate modules), eager. Same outputs."""
+
+    def reset(self) -> None:
+        super().reset()
+        if isinstance(self.model, DeepSteering):
+            self._v1 = StreamStep(self.model, self.norm).to(self.device, self.dtype).eval()
+            self._caches = self._v1.initial_caches(self._v1.mean)
+            self._state = self.model.initial_state(1, self._v1.mean)
+
+    @torch.inference_mode()
+    def step(self, image_bgr, prev_state=None):
+        frame = self._frame_tensor(image_bgr)
+        self.frames_seen += 1
+        if self.frames_seen < self.receptive_frames:
+            _acts, self._caches = self._v1.convs(frame, self._caches)
+            self._remember(prev_state)
+            return self._prediction(None)
+        y, self._caches, self._state = self._v1(frame, self._prev_si, self._prev_valid,
+                                                self._caches, self._state)
+        self._remember(prev_state)
+        return self._prediction(y)
+
+
+def _onnx_predictor(model, tmp: Path) -> OnnxStreamingPredictor:
+    ckpt = save_checkpoint(tmp / "bench.pt", model, NORM)
+    return OnnxStreamingPredictor(export_checkpoint(ckpt, tmp / "bench.onnx"), threads=1)
 
 NORM = Normaliser((10.0, 0.0, 0.0), (5.0, 1.0, 0.2), (True, True, True))
 
@@ -84,16 +128,37 @@ def bench_preset(name: str, n_frames: int, seed: int = 0) -> dict:
     result = {"preset": name, "params": sum(p.numel() for p in model.parameters()),
               "input": f"{model.config.width}x{model.config.height}",
               "receptive_frames": model.config.receptive_frames}
-    for label, cls in (("streaming", StreamingPredictor), ("conv_recompute", ConvRecomputePredictor),
-                       ("full_clip", ClipRecomputePredictor)):
-        predictor = cls(model, NORM)
-        result[label] = _stats(_latencies(predictor, frames, warm))
-        result[label]["gflops_per_frame"] = _flops_per_frame(predictor, frames[0]) / 1e9
+    with tempfile.TemporaryDirectory(prefix="bench-model-") as tmp:
+        makers = {"streaming": lambda: StreamingPredictor(model, NORM),
+                  "streaming_eager": lambda: StreamingPredictor(model, NORM, jit=False),
+                  "streaming_v1": lambda: _StreamingV1(model, NORM),
+                  "onnx": lambda: _onnx_predictor(model, Path(tmp)),
+                  "conv_recompute": lambda: ConvRecomputePredictor(model, NORM),
+                  "full_clip": lambda: ClipRecomputePredictor(model, NORM)}
+        predictors = {label: make() for label, make in makers.items()}
+        lat: dict[str, list[float]] = {label: [] for label in predictors}
+        # interleaved in chunks, so every mode sees the same machine load
+        chunk = max(warm + 5, n_frames // 4)
+        for start in range(0, n_frames, chunk):
+            for label, predictor in predictors.items():
+                predictor.reset()
+                lat[label] += _latencies(predictor, frames[start:start + chunk], warm)
+        # FLOPs are counted on eager torch (a TorchScript graph or onnxruntime hides its ops
+        # from the counter); the streaming modes all do the same work
+        eager = _flops_per_frame(predictors["streaming_eager"], frames[0]) / 1e9
+        for label, predictor in predictors.items():
+            result[label] = _stats(lat[label])
+            result[label]["gflops_per_frame"] = (
+                eager if label in ("streaming", "onnx", "streaming_eager")
+                else _flops_per_frame(predictor, frames[0]) / 1e9)
     # medians: on a shared 2-core machine the means carry other processes' bursts
     result["speedup"] = result["full_clip"]["p50_ms"] / result["streaming"]["p50_ms"]
     result["speedup_mean"] = result["full_clip"]["mean_ms"] / result["streaming"]["mean_ms"]
     result["speedup_vs_conv_recompute"] = (result["conv_recompute"]["p50_ms"]
                                            / result["streaming"]["p50_ms"])
+    result["streaming_vs_v1"] = result["streaming_v1"]["p50_ms"] / result["streaming"]["p50_ms"]
+    result["onnx_vs_streaming"] = result["streaming"]["p50_ms"] / result["onnx"]["p50_ms"]
+    result["onnx_vs_full_clip"] = result["full_clip"]["p50_ms"] / result["onnx"]["p50_ms"]
     return result
 
 
@@ -112,7 +177,7 @@ def _table(results: list[dict]) -> str:
     lines = ["| model | input | params | mode | GFLOP/frame | mean ms | p50 ms | p99 ms | "
              "frames/s | speedup (p50) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        for mode in ("streaming", "conv_recompute", "full_clip"):
+        for mode in MODES:
             if mode not in r:
                 continue
             s = r[mode]
@@ -143,6 +208,12 @@ def main(argv: list[str] | None = None) -> int:
                f"{args.threads} torch thread(s), load average {os.getloadavg()[0]:.1f}")
     print(f"# Deep Steering per-frame cost, {datetime.date.today()}, {machine}")
     print(_table(results))
+    for r in results:
+        if "streaming_vs_v1" in r:
+            print(f"{r['preset']}: fused+jit streaming {r['streaming_vs_v1']:.2f}x faster than "
+                  f"the step before (streaming_v1), onnx {r['onnx_vs_streaming']:.2f}x faster "
+                  f"than torch streaming and {r['onnx_vs_full_clip']:.1f}x the full-clip "
+                  f"recompute (p50s, same run)")
     if args.json:
         summary = {"machine": machine, "threads": args.threads, "results": results}
         for r in results:
@@ -150,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
                 summary[f"streaming_speedup_{r['preset']}"] = round(r["speedup"], 2)
                 summary[f"streaming_fps_{r['preset']}"] = round(r["streaming"]["fps"], 1)
                 summary[f"streaming_p99_ms_{r['preset']}"] = round(r["streaming"]["p99_ms"], 2)
+                summary[f"streaming_vs_v1_{r['preset']}"] = round(r["streaming_vs_v1"], 2)
+                summary[f"onnx_p50_ms_{r['preset']}"] = round(r["onnx"]["p50_ms"], 3)
+                summary[f"onnx_vs_full_clip_{r['preset']}"] = round(r["onnx_vs_full_clip"], 1)
         print(json.dumps(summary))
     return 0
 

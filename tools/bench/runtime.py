@@ -1,10 +1,18 @@
-"""Frame-to-command latency of the runtime, streaming model vs full-clip recomputation.
+"""Frame-to-command latency of the runtime: ONNX Runtime vs torch streaming, the commander's
+phase lock vs a fixed phase, and the full-clip recomputation baseline.
 
 A replayed drive (``invehicle replay DRIVE``: CAN and frames re-timed to now, as a live car)
 feeds ``invehicle run --engage auto`` in another process, over udp_multicast (or --bus),
 with a bus recorder (``invehicle record``) as a third process. Each round replays the same
-drive once per predictor, interleaved (streaming, recompute, streaming, ...), so both see the
-same machine load. Figures, per predictor, over every commanded frame of every round:
+drive once per configuration, interleaved, so all see the same machine load:
+
+* ``onnx``: ``--engine onnx`` (no torch in the process), phase-locked commands (the default);
+* ``torch``: ``--engine torch``, the torch streaming predictor, phase-locked;
+* ``torch-fixed``: the same with ``--fixed-phase`` (the grid keeps its phase at start: the
+  command waits 0-20 ms for its tick, as before the lock);
+* ``recompute``: torch, the whole network over the last 15-frame clip per frame.
+
+Figures, per configuration, over every commanded frame of every round:
 
 * latency: a frame's capture time to the send time of the first SteerCmd carrying its
   prediction (the runtime's frames.csv ``lat_total_ms``), p50/p99; ``to prediction``: capture
@@ -12,7 +20,12 @@ same machine load. Figures, per predictor, over every commanded frame of every r
 * model step p50/p99 (``lat_model_ms``);
 * command-period jitter p99: |interval between consecutive SteerCmd frames on the bus - 20
   ms|, from the recorder's kernel receive times;
-* bus delivery: the recorder's receive time minus the runtime's send time for the same frame.
+* bus delivery: the recorder's receive time minus the runtime's send time for the same frame;
+* per stage, p50/p99 (frames.csv): receive (capture -> the runtime has the frame), align,
+  queue, model, tick wait; and "runtime share": receipt to command (align + queue + model +
+  tick wait);
+* the runtime process: start-up (process start -> "run folder" printed, model loaded and
+  warmed up) and resident memory (VmRSS at the end of the replay, VmHWM the peak).
 
 Replayed frames are published at their capture time, so camera-side delay (exposure,
 readout, encoding; the simulated plant's render) is not in these figures; the demo's and the
@@ -42,7 +55,13 @@ from invehicle.bus.spec import private_udp_spec
 from invehicle.paths import project_root
 from invehicle.runtime.report import read_table
 
-PREDICTORS = ("streaming", "recompute")
+CONFIGS = {  # label: invehicle run options
+    "onnx": ("--engine", "onnx"),
+    "torch": ("--engine", "torch"),
+    "torch-fixed": ("--engine", "torch", "--fixed-phase"),
+    "recompute": ("--engine", "torch", "--predictor", "recompute"),
+}
+STAGES = ("receive", "align", "queue", "model", "tick")
 TARGET_P99_MS = 50.0  # one frame period at 20 FPS
 CMD_ID = 0x210
 
@@ -65,29 +84,44 @@ def _wait_line(log: Path, text: str, proc: subprocess.Popen, timeout: float) -> 
         time.sleep(0.1)
 
 
-def one_run(drive: Path, predictor: str, checkpoint: Path, tmp: Path, realtime: bool,
+def _memory_kb(pid: int) -> dict[str, int]:
+    out = {}
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key in ("VmRSS", "VmHWM"):
+                out[key] = int(value.split()[0])
+    except OSError:
+        pass
+    return out
+
+
+def one_run(drive: Path, config: str, checkpoint: Path, tmp: Path, realtime: bool,
             bus: str | None) -> Path:
-    """Replay ``drive`` once into a runtime using ``predictor``; returns its run folder."""
+    """Replay ``drive`` once into a runtime run with ``config``; returns its run folder."""
     bus = bus or _bus()
-    tag = f"{predictor}-{uuid.uuid4().hex[:6]}"
+    tag = f"{config}-{uuid.uuid4().hex[:6]}"
     run_dir, rec, camera = tmp / f"run-{tag}", tmp / f"rec-{tag}.log", f"zmq:ipc://{tmp}/{tag}.sock"
     logs = {name: open(tmp / f"{name}-{tag}.txt", "w") for name in ("rec", "run", "replay")}
     procs = []
     try:
         procs.append(subprocess.Popen(_cli("record", "--bus", bus, "-o", str(rec)),
                                       stdout=logs["rec"], stderr=subprocess.STDOUT))
+        started = time.perf_counter()
         runtime = subprocess.Popen(_cli("run", "--bus", bus, "--camera", camera, "--checkpoint",
-                                        str(checkpoint), "--predictor", predictor, "--engage",
+                                        str(checkpoint), *CONFIGS[config], "--engage",
                                         "auto", "--out", str(run_dir),
                                         *(["--realtime"] if realtime else [])),
                                    stdout=logs["run"], stderr=subprocess.STDOUT)
         procs.append(runtime)
-        _wait_line(tmp / f"run-{tag}.txt", "run folder", runtime, 120)
+        _wait_line(tmp / f"run-{tag}.txt", "run folder", runtime, 600)
+        startup = time.perf_counter() - started
         time.sleep(1.0)  # the recorder and the runtime's subscriber are connected
         subprocess.run(_cli("replay", str(drive), "--bus", bus, "--camera-out", camera, "-q",
                             *(["--realtime"] if realtime else [])),
                        stdout=logs["replay"], stderr=subprocess.STDOUT, check=True, timeout=900)
         time.sleep(0.3)
+        memory = _memory_kb(runtime.pid)
         for proc in reversed(procs):
             proc.send_signal(signal.SIGINT)
             proc.wait(120)
@@ -99,15 +133,26 @@ def one_run(drive: Path, predictor: str, checkpoint: Path, tmp: Path, realtime: 
         for fh in logs.values():
             fh.close()
     (run_dir / "recorder.log").write_bytes(rec.read_bytes())
+    (run_dir / "process.json").write_text(json.dumps({"startup_s": startup, **memory}))
     return run_dir
 
 
 def measure(run_dirs: list[Path]) -> dict:
     total, to_pred, model, jitter, delivery, lateness = [], [], [], [], [], []
+    stages: dict[str, list[float]] = {k: [] for k in (*STAGES, "share")}
+    procs = []
     for run_dir in run_dirs:
         frames = read_table(run_dir / "frames.csv")
         done = np.isfinite(frames["lat_total_ms"])
         total += list(frames["lat_total_ms"][done])
+        share = np.zeros(int(done.sum()))
+        for stage in STAGES:
+            values = frames[f"lat_{stage}_ms"][done]
+            stages[stage] += list(values[np.isfinite(values)])
+            if stage != "receive":
+                share += np.nan_to_num(values)
+        stages["share"] += list(share)
+        procs.append(json.loads((run_dir / "process.json").read_text()))
         to_pred += list(frames["lat_to_prediction_ms"][done])
         model += list(frames["lat_model_ms"][np.isfinite(frames["lat_model_ms"])])
         cmds = read_table(run_dir / "commands.csv")
@@ -120,7 +165,46 @@ def measure(run_dirs: list[Path]) -> dict:
             "to_prediction_p99_ms": _p(to_pred, 99), "model_step_p50_ms": _p(model, 50),
             "model_step_p99_ms": _p(model, 99), "command_jitter_p99_ms": _p(jitter, 99),
             "tick_lateness_p99_ms": _p(lateness, 99), "bus_delivery_p50_ms": _p(delivery, 50),
-            "bus_delivery_p99_ms": _p(delivery, 99)}
+            "bus_delivery_p99_ms": _p(delivery, 99),
+            "stages": {k: {"p50_ms": _p(v, 50), "p99_ms": _p(v, 99)} for k, v in stages.items()},
+            "startup_s": round(float(np.median([p["startup_s"] for p in procs])), 2),
+            "rss_mb": _mb([p.get("VmRSS") for p in procs]),
+            "rss_peak_mb": _mb([p.get("VmHWM") for p in procs])}
+
+
+_PROBE = r"""
+import sys, time
+t = time.perf_counter()
+from invehicle.runtime.build import open_runtime  # what invehicle run imports
+from invehicle.runtime.predictor import load_predictor
+import numpy as np
+p = load_predictor(sys.argv[1], engine=sys.argv[2])
+for _ in range(10):
+    p.step(np.zeros((240, 320, 3), np.uint8), (10.0, 0.0, 0.0))
+status = {k: int(v.split()[0]) for k, _, v in
+          (line.partition(":") for line in open("/proc/self/status")) if k in ("VmRSS", "VmHWM")}
+print(time.perf_counter() - t, status["VmRSS"], status["VmHWM"], int("torch" in sys.modules))
+"""
+
+
+def startup_probe(checkpoint: str, rounds: int = 3) -> dict:
+    """Start-up (imports + model load + 10 steps) and RSS of the model side of ``invehicle
+    run`` per engine, in fresh processes, alternated ``rounds`` times."""
+    got: dict[str, list[list[float]]] = {"onnx": [], "torch": []}
+    for _ in range(rounds):
+        for engine in got:
+            out = subprocess.run([sys.executable, "-c", _PROBE, checkpoint, engine],
+                                 capture_output=True, text=True, check=True, timeout=600)
+            got[engine].append([float(v) for v in out.stdout.split()])
+    return {engine: {"startup_s": round(float(np.median([r[0] for r in rows])), 2),
+                     "rss_mb": round(float(np.median([r[1] for r in rows])) / 1024, 1),
+                     "rss_peak_mb": round(float(np.median([r[2] for r in rows])) / 1024, 1),
+                     "torch_imported": bool(rows[0][3])} for engine, rows in got.items()}
+
+
+def _mb(values: list[int | None]) -> float | None:
+    kb = [v for v in values if v]
+    return round(float(np.median(kb)) / 1024.0, 1) if kb else None
 
 
 def _p(values: list[float], q: float) -> float | None:
@@ -155,12 +239,6 @@ def _drive(args, tmp: Path) -> Path:
     return drive
 
 
-def _machine_with_torch() -> str:
-    import torch
-
-    return describe_machine(f"torch {torch.__version__}")
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", default=str(project_root() / "models" /
@@ -172,6 +250,9 @@ def main() -> int:
                         help="replays per predictor (each starts at a new phase between the "
                              "camera and the 20 ms command grid)")
     parser.add_argument("--bus", help="bus spec (default: a udp_multicast group per run)")
+    parser.add_argument("--configs", default=",".join(CONFIGS),
+                        help=f"which runtimes, in order (default {','.join(CONFIGS)}; onnx "
+                             "needs CKPT.onnx: python tools/export_models.py)")
     parser.add_argument("--no-realtime", action="store_true",
                         help="run the runtime without --realtime")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
@@ -181,17 +262,22 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-runtime-") as name:
         tmp = Path(name)
         drive = _drive(args, tmp)
-        runs: dict[str, list[Path]] = {p: [] for p in PREDICTORS}
+        configs = [c for c in args.configs.split(",") if c]
+        unknown = set(configs) - set(CONFIGS)
+        if unknown:
+            raise SystemExit(f"--configs: unknown {', '.join(sorted(unknown))}")
+        runs: dict[str, list[Path]] = {c: [] for c in configs}
         for _ in range(args.rounds):
-            for predictor in PREDICTORS:
-                runs[predictor].append(one_run(drive, predictor, Path(args.checkpoint), tmp,
-                                               not args.no_realtime, args.bus))
+            for config in configs:
+                runs[config].append(one_run(drive, config, Path(args.checkpoint), tmp,
+                                            not args.no_realtime, args.bus))
         results = {p: measure(dirs) for p, dirs in runs.items()}
-    report(results, args)
+    probe = startup_probe(args.checkpoint) if "onnx" in results else None
+    report(results, args, probe)
     return 0
 
 
-def report(results: dict, args) -> None:
+def report(results: dict, args, probe: dict | None = None) -> None:
     rows = (("frames", "frames"), ("latency p50 (ms)", "latency_p50_ms"),
             ("latency p99 (ms)", "latency_p99_ms"), ("latency max (ms)", "latency_max_ms"),
             ("capture -> prediction p99 (ms)", "to_prediction_p99_ms"),
@@ -200,28 +286,61 @@ def report(results: dict, args) -> None:
             ("command-period jitter p99 (ms)", "command_jitter_p99_ms"),
             ("commander tick lateness p99 (ms)", "tick_lateness_p99_ms"),
             ("bus delivery p50 / p99 (ms)", None))
-    print(f"runtime latency, {args.rounds} round(s) per predictor, "
+    names = list(results)
+    print(f"runtime latency, {args.rounds} round(s) per configuration, "
           f"{'SCHED_RR' if not args.no_realtime else 'normal priority'}")
-    print(f"{'':34} {'streaming':>12} {'recompute':>12}")
+    print(f"{'':36}" + "".join(f"{n:>14}" for n in names))
     for label, key in rows:
         if key is None:
             cells = [f"{r['bus_delivery_p50_ms']} / {r['bus_delivery_p99_ms']}"
                      for r in results.values()]
         else:
             cells = [str(r[key]) for r in results.values()]
-        print(f"{label:34} {cells[0]:>12} {cells[1]:>12}")
-    stream = results["streaming"]
-    summary = {"machine": _machine_with_torch(), "date": datetime.date.today().isoformat(),
+        print(f"{label:36}" + "".join(f"{c:>14}" for c in cells))
+    for stage in (*STAGES, "share"):
+        label = "runtime share (receipt -> cmd)" if stage == "share" else f"stage {stage}"
+        cells = [f"{r['stages'][stage]['p50_ms']} / {r['stages'][stage]['p99_ms']}"
+                 for r in results.values()]
+        print(f"{label + ' p50/p99 (ms)':36}" + "".join(f"{c:>14}" for c in cells))
+    for label, key in (("start-up (s)", "startup_s"), ("RSS at end (MB)", "rss_mb"),
+                       ("RSS peak (MB)", "rss_peak_mb")):
+        print(f"{label:36}" + "".join(f"{str(r[key]):>14}" for r in results.values()))
+    summary = {"machine": describe_machine(), "date": datetime.date.today().isoformat(),
                "checkpoint": args.checkpoint, "rounds": args.rounds,
-               "latency_p50_ms": stream["latency_p50_ms"],
-               "latency_p99_ms": stream["latency_p99_ms"],
-               "command_jitter_p99_ms": stream["command_jitter_p99_ms"],
-               "target_p99_ms": TARGET_P99_MS,
-               "meets_target": (stream["latency_p99_ms"] or 1e9) < TARGET_P99_MS, **results}
-    print(f"streaming p99 {stream['latency_p99_ms']} ms vs target {TARGET_P99_MS:g} ms; "
-          f"{summary['machine']}; {summary['date']}")
+               "target_p99_ms": TARGET_P99_MS, **results}
+    base = results.get("torch")
+    if base:
+        for name, r in results.items():
+            if name == "torch":
+                continue
+            summary[f"{name}_vs_torch"] = {
+                "latency_p99_ratio": _ratio(r["latency_p99_ms"], base["latency_p99_ms"]),
+                "model_step_p50_ratio": _ratio(r["model_step_p50_ms"], base["model_step_p50_ms"]),
+                "rss_saved_mb": _diff(base["rss_mb"], r["rss_mb"]),
+                "startup_saved_s": _diff(base["startup_s"], r["startup_s"])}
+            v = summary[f"{name}_vs_torch"]
+            print(f"{name} vs torch: latency p99 x{v['latency_p99_ratio']}, model step p50 "
+                  f"x{v['model_step_p50_ratio']}, RSS {v['rss_saved_mb']} MB less, start-up "
+                  f"{v['startup_saved_s']} s less")
+    if probe:
+        summary["startup_probe"] = probe
+        o, t = probe["onnx"], probe["torch"]
+        print(f"model side of invehicle run in a fresh process (imports, load, 10 steps; median "
+              f"of 3): onnx {o['startup_s']} s, {o['rss_mb']} MB RSS, torch imported: "
+              f"{o['torch_imported']}; torch {t['startup_s']} s, {t['rss_mb']} MB RSS -> "
+              f"{t['rss_mb'] - o['rss_mb']:.0f} MB and {t['startup_s'] - o['startup_s']:.1f} s "
+              f"saved")
+    print(f"{summary['machine']}; {summary['date']}")
     if args.json:
         print(json.dumps(summary))
+
+
+def _ratio(a, b):
+    return round(a / b, 2) if a and b else None
+
+
+def _diff(a, b):
+    return round(a - b, 1) if a is not None and b is not None else None
 
 
 if __name__ == "__main__":

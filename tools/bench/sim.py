@@ -15,6 +15,15 @@ Times are CPU seconds of this process (``time.process_time``) on the pinned core
 job sharing the machine does not make the renderer look slower than it is; wall-clock figures
 are printed beside them. The baseline is real time: 20 frames per second of drive.
 
+``--baseline-package NAME`` also times another copy of the renderer on the same states in
+the same run (interleaved passes, so both see the same load) and checks that every frame is
+byte-identical; the speed-up is their ratio. The copy is the old code unpacked beside the
+installed package, e.g.::
+
+    mkdir -p /tmp/ref && git archive HEAD invehicle | tar -x -C /tmp/ref
+    mv /tmp/ref/invehicle /tmp/ref/invehicle_ref
+    PYTHONPATH=/tmp/ref .venv/bin/python tools/bench/sim.py --baseline-package invehicle_ref
+
     .venv/bin/python tools/bench/sim.py [--frames N] [--seed S] [--generate-s S] [--json]
 """
 
@@ -22,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import importlib
 import json
 import statistics
 import sys
@@ -30,6 +40,7 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 from machine import describe_machine, pin_one_core
 
 from invehicle.camera.calib import load_camera_calib
@@ -39,12 +50,6 @@ from invehicle.sim.world import SIM_DT, World
 
 REALTIME_FPS = 20.0
 SIZES = ((640, 480), (320, 240))
-
-
-
-
-
-
 GAP_S = 20.0  # drive between two chunks of kept frames
 
 
@@ -69,31 +74,48 @@ def _states(seed: int, frames: int, chunks: int):
 
 def _time(fn, items, repeats: int) -> tuple[float, float]:
     """(median CPU s, median wall s) per item over ``repeats`` passes."""
-    cpu, wall = [], []
+    return _time_many([fn], items, repeats)[0]
+
+
+def _time_many(fns, items, repeats: int) -> list[tuple[float, float]]:
+    """:func:`_time` for several functions, their passes interleaved (same load for all)."""
+    cpu: list[list[float]] = [[] for _ in fns]
+    wall: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
-        c0, w0 = time.process_time(), time.perf_counter()
-        for item in items:
-            fn(item)
-        cpu.append((time.process_time() - c0) / len(items))
-        wall.append((time.perf_counter() - w0) / len(items))
-    return statistics.median(cpu), statistics.median(wall)
+        for k, fn in enumerate(fns):
+            c0, w0 = time.process_time(), time.perf_counter()
+            for item in items:
+                fn(item)
+            cpu[k].append((time.process_time() - c0) / len(items))
+            wall[k].append((time.perf_counter() - w0) / len(items))
+    return [(statistics.median(c), statistics.median(w)) for c, w in zip(cpu, wall, strict=True)]
 
 
-def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int) -> dict:
+def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int,
+            baseline: str | None = None) -> dict:
     pinned = pin_one_core()
     cv2.setNumThreads(1)
     world, states = _states(seed, frames, chunks)
     base = load_camera_calib()
+    old_cls = importlib.import_module(f"{baseline}.sim.render").Renderer if baseline else None
     rows = {}
     for w, h in SIZES:
         calib = base.scaled(w, h)
         renderer = Renderer(world.scene, calib)
         renderer.render(states[0])  # warm caches (panorama, haze) as a running drive has them
         images = [renderer.render(s) for s in states]
-        r_cpu, r_wall = _time(renderer.render, states, repeats)
+        fns = [renderer.render]
+        if old_cls is not None:
+            old = old_cls(world.scene, calib)
+            old.render(states[0])
+            same = all(np.array_equal(old.render(s), im) for s, im in zip(states, images,
+                                                                         strict=True))
+            fns.append(old.render)
+        timed = _time_many(fns, states, repeats)
+        r_cpu, r_wall = timed[0]
         params = [cv2.IMWRITE_JPEG_QUALITY, calib.jpeg_quality]
         j_cpu, j_wall = _time(lambda im, p=params: cv2.imencode(".jpg", im, p), images, repeats)
-        rows[f"{w}x{h}"] = {
+        rows[f"{w}x{h}"] = row = {
             "render_ms_cpu": r_cpu * 1e3, "render_ms_wall": r_wall * 1e3,
             "render_fps_cpu": 1.0 / r_cpu, "render_fps_wall": 1.0 / r_wall,
             "jpeg_ms_cpu": j_cpu * 1e3, "jpeg_ms_wall": j_wall * 1e3,
@@ -101,11 +123,16 @@ def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int
             "realtime_ratio_wall": 1.0 / r_wall / REALTIME_FPS,
             "realtime_ratio_with_jpeg": 1.0 / (r_cpu + j_cpu) / REALTIME_FPS,
         }
+        if old_cls is not None:
+            b_cpu = timed[1][0]
+            row.update({"baseline_render_ms_cpu": b_cpu * 1e3,
+                        "baseline_realtime_ratio": 1.0 / b_cpu / REALTIME_FPS,
+                        "speedup_vs_baseline": b_cpu / r_cpu, "identical_to_baseline": same})
     gen = _generate(seed, generate_s, base)
     return {
         "machine": describe_machine(f"OpenCV {cv2.__version__}"), "cpu": pinned, "date": datetime.date.today().isoformat(),
         "seed": seed, "frames": frames, "chunks": chunks, "repeats": repeats,
-        "baseline_fps": REALTIME_FPS,
+        "baseline_fps": REALTIME_FPS, "baseline_package": baseline,
         "rows": rows, "generate": gen,
         "realtime_ratio_640x480": rows["640x480"]["realtime_ratio"],
         "realtime_ratio_320x240": rows["320x240"]["realtime_ratio"],
@@ -136,6 +163,13 @@ def table(r: dict) -> str:
         lines.append(f"{size:<9} {row['render_ms_cpu']:>10.2f} {row['render_fps_cpu']:>11.0f} "
                      f"{row['realtime_ratio']:>11.1f}x {row['jpeg_ms_cpu']:>8.2f} "
                      f"{row['realtime_ratio_with_jpeg']:>11.1f}x {row['render_fps_wall']:>11.0f}")
+    if r.get("baseline_package"):
+        lines += ["-" * 79, f"against {r['baseline_package']} (same states, same run):"]
+        for size, row in r["rows"].items():
+            lines.append(f"{size:<9} {row['baseline_render_ms_cpu']:>10.2f} ms "
+                         f"({row['baseline_realtime_ratio']:.1f}x real time) -> "
+                         f"{row['render_ms_cpu']:.2f} ms: {row['speedup_vs_baseline']:.2f}x "
+                         f"faster; byte-identical: {row['identical_to_baseline']}")
     g = r["generate"]
     lines += ["-" * 79,
               f"sim generate 640x480, {g['sim_s']:.0f} s of drive: {g['frames']} frames in "
@@ -155,12 +189,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--generate-s", type=float, default=30.0,
                         help="seconds of drive for the generate figure")
+    parser.add_argument("--baseline-package", metavar="NAME",
+                        help="also time this copy of the package's renderer (old code)")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     parser.add_argument("--out", type=Path, help="also write the JSON result here")
     args = parser.parse_args(argv)
     if args.frames < 1 or args.repeats < 1 or args.chunks < 1 or args.generate_s <= 0:
         parser.error("--frames, --chunks, --repeats and --generate-s must be positive")
-    result = measure(args.seed, args.frames, args.repeats, args.generate_s, args.chunks)
+    result = measure(args.seed, args.frames, args.repeats, args.generate_s, args.chunks,
+                     args.baseline_package)
     print(table(result))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2) + "\n")
