@@ -1,12 +1,22 @@
-"""Read and write CAN logs through python-can's readers and writers.
+"""Read and write CAN logs through python-can's readers and writers, losing nothing silently.
 
 python-can picks the format by suffix (.log candump, .asc, .blf, .trc, .csv, .mf4, and .gz of
-the text ones). What it does not do is survive a bad line: its candump reader raises out of
-its generator and the rest of the file is lost. :class:`LogReader` keeps going: it feeds
-python-can's reader through a line-counting file, and when a line cannot be parsed it records
-the line number and resumes python-can's reader on the rest of the file (hand-written: no
-library offers tolerant, line-numbered reading). Lines python-can parses "successfully" into
-nonsense (odd hex digits, a 12-bit standard ID, 9 data bytes) are caught by a shape check.
+the text ones). What it does not do is survive a bad line or say what it skipped: its candump,
+ASC, TRC and CSV readers raise out of their generators on a line they cannot parse (the rest
+of the file is lost), and its ASC reader passes over unknown lines without a word.
+:class:`LogReader` feeds python-can's text readers through a line-counting file
+(:mod:`.textlog`): a line that made the reader fail is recorded with its number and the reader
+resumes on the rest of the file (its header replayed); a line that gave no frame and is not
+one the format allows (a comment, a header, an event) is recorded too. Lines python-can
+parses "successfully" into nonsense (odd hex digits, a 12-bit standard ID, 9 data bytes) are
+caught by a shape check. candump's console formats (no ``-L``) are read by
+:mod:`.candump`.
+
+Channels: candump logs name them (``vcan0``); ASC, BLF and TRC number them (python-can makes
+ASC and BLF channels 0-based and TRC's 1-based); CSV has none. Every format is read with the
+names a candump log of the same bus would have: channel 1 of ASC/BLF/TRC is ``can0``, and a
+CSV log's frames are on ``can0``. So a profile's channel works on every format, and a log
+recorded by ``invehicle record`` reads back with the channel it was written with.
 
 Reading never raises on bad content (a stream of problems is the reader's output), but a file
 with no readable frame at all is no CAN log: binary garbage named ``.log`` or ``.asc`` gives
@@ -17,33 +27,27 @@ a file is an error rather than "accepted 0 frames".
 from __future__ import annotations
 
 import gzip
-import io
-import logging
-import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
-from can.io.canutils import CanutilsLogReader
 from can.io.player import MESSAGE_READERS
 
 from ..errors import LogFormatError
+from .candump import CHANNEL_OF_LINE, ConsoleReader, read_log_format, sniff
+from .textlog import TEXT_FORMATS, Lines, read_text_log
 
 __all__ = ["LogProblem", "LogReader", "log_writer", "log_suffix", "check_writable",
-           "no_frames_error", "WRITE_SUFFIXES", "READ_SUFFIXES"]
+           "no_frames_error", "WRITE_SUFFIXES", "READ_SUFFIXES", "GZIP_WRITABLE"]
 
-READ_SUFFIXES = tuple(sorted(MESSAGE_READERS))
+_CANDUMP_SUFFIXES = (".log", ".txt")
+READ_SUFFIXES = tuple(sorted({*MESSAGE_READERS, *_CANDUMP_SUFFIXES}))
 WRITE_SUFFIXES = (".log", ".asc", ".blf", ".trc", ".csv")
-
-# candump -L: "(sec.frac) chan ID#DATA [R|T]", ID 3 or 8 hex digits; DATA hex pairs,
-# "R[dlc]" for remote frames, "#F" + hex pairs for CAN FD.
-_CANDUMP = re.compile(
-    r"^\(\d+(?:\.\d+)?\)\s+(\S+)\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
-    r"((?:[0-9A-Fa-f]{2}){0,8}|[Rr][0-8]?|#[0-9A-Fa-f](?:[0-9A-Fa-f]{2}){0,64})(?:\s+[RTrt])?$"
-)
+GZIP_WRITABLE = (".log", ".asc", ".trc", ".csv")  # python-can cannot gzip a binary BLF
 _CAN_ERR_FLAG = 0x20000000
 _FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
+_SNIFF_LINES = 50
 
 
 @dataclass(frozen=True)
@@ -61,51 +65,41 @@ class LogProblem:
         return f"{where}: {self.problem}{snippet}"
 
 
-class _CountingLines(io.TextIOBase):
-    """A text file that remembers the number and text of the last line handed out."""
-
-    def __init__(self, file) -> None:
-        self._file = file
-        self.lineno = 0
-        self.last = ""
-
-    def __iter__(self):
-        return self
-
-    def __next__(self) -> str:
-        line = next(self._file)
-        self.lineno += 1
-        self.last = line
-        return line
-
-    def readable(self) -> bool:
-        return True
-
-    def close(self) -> None:
-        self._file.close()
-
-
 @dataclass
 class LogReader:
-    """Iterate the messages of any python-can log; bad lines become :attr:`problems`."""
+    """Iterate the messages of any log; bad lines become :attr:`problems`.
+
+    After (or during) iteration: :attr:`format` says what the file was read as, and
+    :attr:`notes` holds one-line remarks a user should see (relative times, for one).
+    """
 
     path: Path
     problems: list[LogProblem] = field(default_factory=list)
     problem_count: int = 0
     max_kept_problems: int = 1000
     frames: int = 0  # messages handed out so far (over every iteration)
+    notes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
         if not self.path.is_file():
             raise LogFormatError(f"{self.path}: log file not found")
         self.suffix = log_suffix(self.path)
-        if self.suffix not in MESSAGE_READERS:
+        if self.suffix not in READ_SUFFIXES:
             raise LogFormatError(f"{self.path}: unknown log format {self.suffix or '(none)'!r} "
                                  f"(known: {', '.join(READ_SUFFIXES)}, and .gz of them)")
+        self.format = self.suffix.lstrip(".")
 
     def __iter__(self) -> Iterator[can.Message]:
-        for msg in self._candump() if self.suffix == ".log" else self._generic():
+        if self.suffix in _CANDUMP_SUFFIXES:
+            source = self._candump()
+        elif self.suffix in TEXT_FORMATS:
+            source = self._text(self.suffix)
+        else:
+            source = self._generic()
+        for msg in source:
+            if msg.channel is None or isinstance(msg.channel, int):
+                msg.channel = _channel_name(self.suffix, msg.channel)
             self.frames += 1
             yield msg
 
@@ -114,65 +108,107 @@ class LogReader:
         if not self.frames:
             raise no_frames_error(self.path, self.problem_count, self.problems)
 
-    def _problem(self, line: int | None, problem: str, text: str = "") -> None:
+    def channels(self) -> set[str]:
+        """Every channel name in the file (a pass over it; candump text is only scanned)."""
+        if self.suffix in _CANDUMP_SUFFIXES:
+            chunks = []
+            with self._open_text() as fh:
+                try:
+                    for chunk in iter(lambda: fh.read(1 << 20), ""):
+                        chunks.append(chunk)
+                except (OSError, EOFError):  # a damaged .gz: the channels read so far
+                    pass
+            names = set(CHANNEL_OF_LINE.findall("".join(chunks)))
+            return {f"can{n}" if n.isdigit() else n for n in names if not n.startswith(";")} \
+                - {"DROPCOUNT:"}
+        scan = LogReader(self.path, max_kept_problems=0)
+        return {str(m.channel) for m in scan}
+
+    # -- reading --------------------------------------------------------------------------
+
+    def problem(self, line: int | None, problem: str, text: str = "") -> None:
+        """Record one unreadable line (kept up to :attr:`max_kept_problems`, all counted)."""
         self.problem_count += 1
         if len(self.problems) < self.max_kept_problems:
             self.problems.append(LogProblem(str(self.path), line, problem, text.strip()))
 
-    def _open_text(self):
-        if self.path.suffix.lower() == ".gz":
-            return gzip.open(self.path, "rt", encoding="ascii", errors="replace")
-        return self.path.open("r", encoding="ascii", errors="replace", newline=None)
+    def note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
 
-    def _candump(self) -> Iterator[can.Message]:
+    def _open_text(self):
         try:
-            lines = _CountingLines(self._open_text())
+            if self.path.suffix.lower() == ".gz":
+                return gzip.open(self.path, "rt", encoding="utf-8", errors="replace")
+            return self.path.open("r", encoding="utf-8", errors="replace", newline=None)
         except OSError as exc:
             raise LogFormatError(f"{self.path}: cannot read: {exc}") from exc
+
+    def _candump(self) -> Iterator[can.Message]:
+        with self._open_text() as fh:
+            lines = Lines(fh)
+            head = lines.peek(_SNIFF_LINES)
+            if sniff(head) == "log":
+                self.format = "candump -L"
+                yield from self._candump_log(lines)
+                return
+            self.format = "candump"
+            reader = ConsoleReader(lines.raw(), lambda number, text, why: self.problem(
+                number, why, text))
+            try:
+                for msg in reader:
+                    if _plausible(msg):
+                        yield msg
+                    else:
+                        self.problem(reader.number, "implausible frame", str(msg))
+                    if reader.time_note:
+                        self.note(reader.time_note)
+            except (OSError, EOFError, UnicodeDecodeError) as exc:
+                self.problem(reader.number, f"file unreadable from here on ({exc})")
+            if reader.time_note:
+                self.note(reader.time_note)
+
+    def _candump_log(self, lines: Lines) -> Iterator[can.Message]:
+        first = True
+
+        def malformed(number: int, text: str) -> None:
+            self.problem(number, "malformed candump line", text)
         try:
-            while True:
-                reader = CanutilsLogReader(lines)
-                try:
-                    for msg in reader:
-                        text = lines.last.strip()
-                        match = _CANDUMP.match(text)
-                        if match and _plausible(msg):
-                            yield _error_frame(msg, match)
-                        else:
-                            self._problem(lines.lineno, "malformed candump line", text)
-                    return
-                except (ValueError, IndexError, TypeError, OverflowError) as exc:
-                    self._problem(lines.lineno, f"malformed candump line ({exc})", lines.last)
-                except (OSError, EOFError, UnicodeDecodeError) as exc:
-                    self._problem(lines.lineno, f"file unreadable from here on ({exc})")
-                    return
-        finally:
-            lines.close()
+            for msg in read_log_format(lines.raw(), malformed):
+                if first:
+                    first = False
+                    if msg.timestamp < 1e9:  # candump -ta prints ten digits of seconds
+                        self.note("its timestamps are not Unix time (candump -tz, or a clock "
+                                  "since boot): they are used as they are")
+                yield msg
+        except (OSError, EOFError, UnicodeDecodeError) as exc:
+            self.problem(None, f"file unreadable from here on ({exc})")
+
+    def _text(self, suffix: str) -> Iterator[can.Message]:
+        with self._open_text() as fh:
+            lines = Lines(fh)
+            for msg, text in read_text_log(self, lines, suffix):
+                if _plausible(msg):
+                    yield msg
+                else:
+                    self.problem(lines.number, "implausible frame", text)
 
     def _generic(self) -> Iterator[can.Message]:
         count = 0
         try:
-            # ASC files count time from their header's date; ask for absolute timestamps so
-            # every format gives the same time base as candump logs.
-            reader = can.LogReader(self.path, relative_timestamp=False)
+            reader = can.LogReader(self.path)
         except Exception as exc:  # python-can raises assorted types for unreadable files
             raise LogFormatError(f"{self.path}: cannot read: {exc}") from exc
-        # Some python-can readers (TRC, ASC) skip a line they cannot parse with only a log
-        # warning; catch those warnings from the reader's own module and count them.
-        skipped = _Skipped(self)
-        reader_log = logging.getLogger(type(reader).__module__)
-        reader_log.addHandler(skipped)
         try:
             for msg in reader:
                 count += 1
                 if _plausible(msg):
-                    yield _named_channel(msg)
+                    yield msg
                 else:
-                    self._problem(None, f"implausible message #{count}: {msg}")
-        except Exception as exc:  # a corrupt binary/text log: keep what was read, report the rest
-            self._problem(None, f"unreadable after message #{count} ({type(exc).__name__}: {exc})")
+                    self.problem(None, f"implausible message #{count}: {msg}")
+        except Exception as exc:  # a corrupt binary log: keep what was read, report the rest
+            self.problem(None, f"unreadable after message #{count} ({type(exc).__name__}: {exc})")
         finally:
-            reader_log.removeHandler(skipped)
             reader.stop()
         self._check_size(reader, count)
 
@@ -183,45 +219,15 @@ class LogReader:
             return
         actual = self.path.stat().st_size
         if declared != actual:
-            self._problem(None, f"truncated or corrupt: header says {declared} bytes, file has "
-                                f"{actual} ({count} messages read)")
+            self.problem(None, f"truncated or corrupt: header says {declared} bytes, file has "
+                               f"{actual} ({count} messages read)")
 
 
-class _Skipped(logging.Handler):
-    """Turns a python-can reader's "skipped this line" warnings into LogProblems."""
-
-    def __init__(self, owner: LogReader) -> None:
-        super().__init__(logging.WARNING)
-        self.owner = owner
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.owner._problem(None, f"skipped by python-can: {record.getMessage()[:120]}")
-
-
-def _named_channel(msg: can.Message) -> can.Message:
-    """ASC and BLF number channels (python-can makes them 0-based ints); name them ``can<n>``.
-
-    python-can writes a channel named ``can0`` as number 1 and reads it back as 0, so this
-    restores the name a candump log or a live bus would have given, and profiles that name
-    their vehicle-bus channel work on every format.
-    """
-    if isinstance(msg.channel, int):
-        msg.channel = f"can{msg.channel}"
-    return msg
-
-
-def _error_frame(msg: can.Message, match: re.Match) -> can.Message:
-    """Mark every frame with the error flag (0x20000000) an error frame, keeping its channel.
-
-    python-can does so only for the bus-error class, and drops the channel and the data (the
-    error class bytes) even then.
-    """
-    channel, can_id, data = match.group(1, 2, 3)
-    if len(can_id) != 8 or not int(can_id, 16) & _CAN_ERR_FLAG:
-        return msg
-    payload = bytes.fromhex(data) if data[:1] not in ("#", "R", "r") else b""
-    return can.Message(timestamp=msg.timestamp, is_error_frame=True, channel=channel,
-                       data=payload, is_rx=msg.is_rx)
+def _channel_name(suffix: str, channel: int | None) -> str:
+    """The candump-style name of a numbered channel (see the module docstring)."""
+    if channel is None:
+        return "can0"
+    return f"can{channel - 1 if suffix == '.trc' else channel}"
 
 
 def _plausible(msg: can.Message) -> bool:
@@ -262,15 +268,23 @@ def check_writable(path: str | Path) -> Path:
     if suffix not in WRITE_SUFFIXES:
         raise LogFormatError(f"{path}: cannot write {suffix or 'files without a suffix'!r} "
                              f"(choose one of {', '.join(WRITE_SUFFIXES)})")
+    if path.suffix.lower() == ".gz" and suffix not in GZIP_WRITABLE:
+        raise LogFormatError(f"{path}: python-can cannot gzip {suffix} files (a binary format); "
+                             f"write {path.with_suffix('')} (BLF compresses itself) or a .gz of "
+                             f"{', '.join(GZIP_WRITABLE)}")
     if not path.parent.is_dir():
         raise LogFormatError(f"{path}: folder {path.parent} does not exist")
     return path
 
 
-def log_writer(path: str | Path) -> can.Listener:
-    """python-can's writer for ``path``'s suffix (.log candump -L, .asc, .blf, ...)."""
+def log_writer(path: str | Path, *, one_bus: bool = False) -> can.Listener:
+    """The writer for ``path``'s suffix (.log candump -L, .asc, .blf, ...): python-can's, with
+    candump -L error and remote frames kept whole (see :mod:`.writers`). ``one_bus``: a
+    recording of one bus, written as channel 1 where the format numbers channels."""
+    from .writers import open_writer
+
     path = check_writable(path)
     try:
-        return can.Logger(str(path))
+        return open_writer(path, one_bus=one_bus)
     except OSError as exc:
         raise LogFormatError(f"{path}: cannot write: {exc}") from exc

@@ -23,7 +23,8 @@ class Reason(StrEnum):
     FD_FRAME = "fd_frame"  # CAN FD frame on a classic-CAN DBC message
     OTHER_CHANNEL = "other_channel"  # on a channel the profile does not listen to
     INVALID_VALUE = "invalid_value"  # a field's signal holds its "invalid" marker value
-    BAD_TIME = "bad_time"  # timestamp not finite, or (live) ahead of the reader's clock
+    BAD_TIME = "bad_time"  # timestamp not finite, ahead of a live reader's clock, or (logs)
+    # far from the frames around it
 
 
 REASON_TEXT: dict[str, str] = {
@@ -38,7 +39,7 @@ REASON_TEXT: dict[str, str] = {
     "fd_frame": "CAN FD frame for a classic-CAN message",
     "other_channel": "on a channel that is not the vehicle bus",
     "invalid_value": "signal holds its 'invalid' marker",
-    "bad_time": "timestamp not finite, or from the future (live buses)",
+    "bad_time": "timestamp not finite, ahead of the clock (live) or far from its neighbours",
     "malformed_line": "log line that could not be parsed",
 }
 
@@ -49,7 +50,7 @@ class Anomaly:
 
     t: float
     message: str
-    kind: str  # "gap" (frames lost) or "reordered" (a late frame filled a gap)
+    kind: str  # "gap" (frames lost), "reordered" (a late frame filled a gap), "clock_step"
     detail: str
 
 
@@ -62,9 +63,12 @@ class Health:
     anomaly_counts: Counter = field(default_factory=Counter)
     anomalies: list[Anomaly] = field(default_factory=list)
     max_kept_anomalies: int = 1000
+    first_detail: dict[str, str] = field(default_factory=dict)  # reason -> its first detail
 
-    def reject(self, reason: Reason) -> None:
+    def reject(self, reason: Reason, detail: str = "") -> None:
         self.rejected[reason.value] += 1
+        if detail and reason.value not in self.first_detail:
+            self.first_detail[reason.value] = detail
 
     def note(self, anomaly: Anomaly) -> None:
         self.anomaly_counts[anomaly.kind] += 1

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import can
 
 from ..timecheck import is_future
-from .codec import MessageCodec, MessageSpec, checksum_of
+from .codec import MessageCodec, MessageSpec
 from .counter import CounterVerdict, RollingCounter
 from .reasons import Anomaly, Health, Reason
 
@@ -95,7 +95,7 @@ class FrameValidator:
             got = 0 if data is None else len(data)
             return self._reject(t, channel, msg.arbitration_id, spec.name, Reason.BAD_DLC,
                                 f"{got} bytes, DBC says {spec.length}")
-        if spec.checksum_fn is not None and data[spec.checksum_byte] != checksum_of(spec, data):
+        if spec.checksum_ok is not None and not spec.checksum_ok(data):
             return self._e2e_reject(t, channel, msg.arbitration_id, spec, Reason.BAD_CRC)
         last_t = self._last_t.get(spec.name)
         if last_t is not None and t < last_t:
@@ -114,6 +114,21 @@ class FrameValidator:
         self._e2e_fail_run[spec.name] = 0
         self.health.accepted += 1
         return DecodedFrame(t, channel, msg.arbitration_id, spec.name, signals)
+
+    def reject_time(self, msg: can.Message, detail: str) -> Rejection:
+        """Reject ``msg`` for its timestamp alone (a log's outlier): nothing else changes."""
+        channel = None if msg.channel is None else str(msg.channel)
+        return self._reject(msg.timestamp, channel, msg.arbitration_id, None, Reason.BAD_TIME,
+                            detail)
+
+    def rebase(self, offset_s: float, detail: str, t: float) -> None:
+        """The log's clock stepped by ``offset_s``: move every message's last time with it,
+        so order and counter checks go on across the step; noted once as ``clock_step``."""
+        for name in self._last_t:
+            self._last_t[name] += offset_s
+        for counter in self._counters.values():
+            counter.last_t += offset_s
+        self.health.note(Anomaly(t, "*", "clock_step", detail))
 
     def age(self, message: str, now: float) -> float:
         """Seconds since ``message`` was last accepted (infinite if never)."""
@@ -160,5 +175,5 @@ class FrameValidator:
 
     def _reject(self, t: float, channel: str | None, frame_id: int, message: str | None,
                 reason: Reason, detail: str = "") -> Rejection:
-        self.health.reject(reason)
+        self.health.reject(reason, detail)
         return Rejection(t, channel, frame_id, message, reason, detail)

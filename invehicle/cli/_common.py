@@ -103,7 +103,10 @@ def add_realtime_option(parser: argparse.ArgumentParser, priority: int, why: str
 def summary_line(summary: dict) -> str:
     """One line from StateStream.stats(): accepted, updates, rejected by reason, anomalies."""
     rejected = ", ".join(f"{k} {v}" for k, v in summary["rejected"].items()) or "none"
-    updates = ", ".join(f"{k} {v}" for k, v in summary.get("updates", {}).items()) or "none"
     anomalies = ", ".join(f"{k} {v}" for k, v in summary["anomalies"].items()) or "none"
-    return (f"accepted {summary['accepted']} frames; updates: {updates}; rejected: {rejected}; "
+    updates = ""
+    if "updates" in summary:  # a vehicle profile's fields (not with a bare DBC)
+        updates = "; updates: " + (", ".join(f"{k} {v}" for k, v in summary["updates"].items())
+                                   or "none")
+    return (f"accepted {summary['accepted']} frames{updates}; rejected: {rejected}; "
             f"anomalies: {anomalies}")

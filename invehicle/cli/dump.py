@@ -1,8 +1,10 @@
 """``invehicle dump``: candump-style lines with decoded signals and the E2E verdict.
 
 Every frame goes through the validator (so counters see the whole stream) and the filters only
-choose what is printed. Nothing here imports torch or cv2: this command must start fast inside
-the emulated vcan VM.
+choose what is printed. Values are printed at full precision (Python's shortest round-trip
+form, as cantools gives them), with the signal's unit and, where the DBC names the value, that
+name. ``--dbc FILE`` dumps any DBC without a vehicle profile. Nothing here imports torch or
+cv2: this command must start fast inside the emulated vcan VM.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ import sys
 import time
 
 from ..errors import ConfigError
-from ._common import add_bus_option, add_vehicle_option, duration, positive_int, summary_line
+from ._common import add_bus_option, duration, positive_int, summary_line
+from ._logs import add_source_options, open_stream, report
 
 NAME = "dump"
 DEFAULT_DURATION_S = 5.0  # a bus without --follow/--count: read this long
@@ -30,15 +33,17 @@ def add_subparser(subparsers) -> None:
                     "follows on stderr.")
     source = parser.add_mutually_exclusive_group()
     add_bus_option(source)
-    source.add_argument("--log", metavar="FILE", help="read a log instead of a bus")
-    add_vehicle_option(parser)
+    source.add_argument("--log", metavar="FILE", help="read a log instead of a bus (any candump "
+                                                      "format, .asc, .blf, .trc, .csv, ...)")
+    add_source_options(parser)
     parser.add_argument("--id", action="append", type=_hex_id, default=[], metavar="HEX",
                         help="show only this frame ID, e.g. 2E4 or 0x2e4 (repeatable)")
     parser.add_argument("--message", action="append", default=[], metavar="NAME",
                         help="show only this DBC message (repeatable)")
     parser.add_argument("--channel", action="append", metavar="NAME",
-                        help="with --log: vehicle-bus channel(s) (default: the profile's; "
-                             "'all' accepts every channel)")
+                        help="with --log: vehicle-bus channel(s) (default: the profile's; a "
+                             "log of one other channel is read on it; 'all' accepts every "
+                             "channel)")
     parser.add_argument("--follow", action="store_true", help="keep reading the bus until Ctrl-C")
     parser.add_argument("--count", type=positive_int, metavar="N",
                         help="stop after N frames shown")
@@ -59,42 +64,36 @@ def _hex_id(text: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..vehicle.profile import load_profile
-    from ..vehicle.stream import StateStream
-
     if args.log and (args.follow or args.duration):
         raise ConfigError("--follow and --duration read a live bus; a --log is read to its end")
-    profile = load_profile(args.vehicle)
-    if args.log:
-        channels = "profile" if not args.channel else None if "all" in args.channel \
-            else args.channel
-    else:
-        channels = None  # everything on the opened bus is the vehicle bus
-    stream = StateStream(profile, channels)
-    printer = _Printer(stream, _filter(stream.validator.codec, args.id, args.message))
     if args.log:
         from ..bus.logio import LogReader
 
-        reader = LogReader(args.log)  # a missing file fails here, before any summary
-        _summarised(printer, stream, lambda: _dump_log(args, reader, stream, printer))
+        LogReader(args.log)  # a missing file fails here, before any summary
+    stream, notes = open_stream(args, live=not args.log)  # a live bus: all of it
+    printer = _Printer(stream, _filter(stream.validator.codec, args.id, args.message))
+    if args.log:
+        _summarised(printer, stream, notes, lambda: _dump_log(args, stream, printer))
     else:
         from ..bus.spec import open_bus
 
         bus = open_bus(args.bus)
         try:
-            _summarised(printer, stream, lambda: _dump_bus(args, bus, printer))
+            _summarised(printer, stream, notes, lambda: _dump_bus(args, bus, printer))
         finally:
             bus.shutdown()
     return 0
 
 
-def _summarised(printer, stream, body) -> None:
-    """Run ``body``, then the summary line (also after Ctrl-C; an error is its own line)."""
+def _summarised(printer, stream, notes, body) -> None:
+    """Run ``body``, then notes, losses and the summary line (also after Ctrl-C; an error is
+    its own line)."""
     try:
         body()
     except KeyboardInterrupt:
         pass
     sys.stdout.flush()
+    report(stream, notes)
     print(f"{printer.seen} frames, {printer.shown} shown; {summary_line(stream.stats())}",
           file=sys.stderr)
 
@@ -114,16 +113,17 @@ def _filter(codec, ids: list[int], names: list[str]) -> set[int] | None:
     return wanted
 
 
-def _dump_log(args, reader, stream, printer) -> None:
-    for msg in reader:
-        printer.frame(msg)
-        stream.log_problems = reader.problem_count
+def _dump_log(args, stream, printer) -> None:
+    frames = stream.read(args.log)
+    for msg, verdict in frames:
+        printer.show(msg, verdict)
         if args.count and printer.shown >= args.count:
             break
-    stream.log_problems = reader.problem_count
-    reader.require_frames()  # no frame at all: one error line, no summary of nothing
-    for problem in reader.problems[:20]:
-        print(f"warning: {problem}", file=sys.stderr)
+    frames.close()  # after --count: the counts so far are final
+    if not stream.frames:  # no frame at all: one error line, no summary of nothing
+        from ..bus.logio import no_frames_error
+
+        raise no_frames_error(args.log, stream.log_problems, stream.problems)
 
 
 def _dump_bus(args, bus, printer) -> None:
@@ -147,7 +147,11 @@ class _Printer:
     """Validates each frame and prints the ones the filter wants."""
 
     def __init__(self, stream, wanted: set[int] | None) -> None:
+        from ..bus.validate import DecodedFrame
+
         self.stream = stream
+        self._decoded_type = DecodedFrame
+        self._extract = getattr(stream, "extract", None)  # a profile's fields: counted too
         self.codec = stream.validator.codec
         self.wanted = wanted
         self.seen = 0
@@ -156,7 +160,12 @@ class _Printer:
         self._units: dict[str, dict[str, str]] = {}
 
     def frame(self, msg, label: str = "-") -> None:
-        verdict, _updates = self.stream.feed(msg)
+        self.show(msg, self.stream.check(msg), label)
+
+    def show(self, msg, verdict, label: str = "-") -> None:
+        """Print ``msg`` with its ``verdict`` if the filter wants it."""
+        if self._extract is not None and isinstance(verdict, self._decoded_type):
+            self._extract(verdict)
         self.seen += 1
         if self.wanted is not None and msg.arbitration_id not in self.wanted:
             return
@@ -180,12 +189,24 @@ class _Printer:
         return f"{verdict.message} {shown}  {reason.value}{detail}"
 
     def _signals(self, message: str, signals: dict) -> str:
-        units = self._units.get(message)
-        if units is None:
-            units = {s.name: f" {s.unit}" if s.unit else ""
-                     for s in self.codec.spec(message).message.signals}
-            self._units[message] = units
-        return " ".join(f"{name}={value:g}{units[name]}" for name, value in signals.items())
+        shown = self._units.get(message)
+        if shown is None:
+            shown = self._units[message] = {
+                s.name: (f" {s.unit}" if s.unit else "",
+                         {int(k): str(v) for k, v in (s.choices or {}).items()},
+                         s.scale, s.offset)
+                for s in self.codec.spec(message).message.signals}
+        return " ".join(f"{name}={_value(value, *shown[name])}" for name, value in signals.items())
+
+
+def _value(value, unit: str, choices: dict[int, str], scale: float, offset: float) -> str:
+    """Full precision (repr of a float, as cantools prints it), the unit, and the name the
+    DBC gives the raw value, if any."""
+    text = repr(value) if isinstance(value, float) else str(value)
+    name = None
+    if choices and scale:
+        name = choices.get(round((value - offset) / scale))
+    return f"{text}{unit}" + (f" ({name})" if name else "")
 
 
 def candump_text(msg, label: str = "-") -> str:

@@ -17,7 +17,10 @@ def add_subparser(subparsers) -> None:
     parser = subparsers.add_parser(
         NAME, help="record a bus to a log file (.log candump -L, .asc, .blf, ...)",
         description="Write every frame received on --bus to FILE through python-can's writer "
-                    "for its suffix (.log candump -L, .asc, .blf, .trc, .csv; .gz compresses). "
+                    "for its suffix (.log candump -L, .asc, .blf, .trc, .csv; .gz compresses "
+                    "the text formats). ASC, BLF and TRC number their channels: the bus is "
+                    "written as channel 1, which reads back as can0. Frames a format cannot "
+                    "hold (TRC: remote and error frames; CSV: CAN FD) are counted, not written. "
                     "Stops on Ctrl-C or SIGTERM (the file is flushed and valid), or after "
                     "--duration / --count.")
     add_bus_option(parser)
@@ -66,27 +69,36 @@ def run(args: argparse.Namespace) -> int:
     # followed (tail -f) while recording.
     check_output(args.output, option="--output", force=args.force)
     check_writable(args.output)
-    bus = open_bus(args.bus)
-    try:
-        writer = log_writer(args.output)
-    except Exception:
-        bus.shutdown()
-        raise
     counter = _counter(args.count)
-    previous = signal.signal(signal.SIGTERM, lambda *_: counter.done.set())
-    started = time.monotonic()
-    notifier = can.Notifier(bus, [writer, counter], timeout=0.1)
+    # Ctrl-C and SIGTERM only set the event, and both are caught before the file exists: a
+    # signal that lands while the bus, the writer or the Notifier is being set up then still
+    # ends in a flushed, valid file, where a KeyboardInterrupt raised there could leave the
+    # Notifier's thread running and the process hanging.
+    stop = lambda *_: counter.done.set()  # noqa: E731
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        counter.done.wait(args.duration)
-    except KeyboardInterrupt:
-        pass
+        bus = open_bus(args.bus)
+        try:
+            writer = log_writer(args.output, one_bus=True)
+        except Exception:
+            bus.shutdown()
+            raise
+        started = time.monotonic()
+        notifier = can.Notifier(bus, [writer, counter], timeout=0.1)
+        try:
+            counter.done.wait(args.duration)
+        finally:
+            # Stops the thread, then calls stop() on every listener: the writer flushes and
+            # closes its file after the last frame it will ever get.
+            notifier.stop()
+            bus.shutdown()
     finally:
-        # Stops the thread, then calls stop() on every listener: the writer flushes and
-        # closes its file after the last frame it will ever get.
-        notifier.stop()
-        bus.shutdown()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     errors = f", {counter.errors} bus errors" if counter.errors else ""
     print(f"recorded {counter.count} frames in {time.monotonic() - started:.1f} s "
           f"to {args.output}{errors}", file=sys.stderr)
+    not_written = writer.report()
+    if not_written:
+        print(f"invehicle {NAME}: warning: {args.output}: {not_written}", file=sys.stderr)
     return 0

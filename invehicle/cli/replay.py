@@ -120,6 +120,12 @@ def replay_log(path: Path, args: argparse.Namespace) -> int:
     maps = parse_channel_maps(args.map)
     spec = parse_bus_spec(args.bus)
     pending = [LogReader(path)]  # opened up front: a bad file fails before any bus opens
+    if maps:  # a map naming no channel of the log would send nothing: refused instead
+        from ..bus.channels import choose_channels
+
+        first_bus = next(iter(maps.values()))
+        choose_channels(path, maps, explicit=True, option="--map BUSCHANNEL=LOGCHANNEL",
+                        example=f"--map {first_bus}={{}}", everything="")
     readers: list[LogReader] = []
 
     def source():  # one reader per pass (--loop streams the file again)

@@ -32,6 +32,8 @@ class FieldExtractor:
     A signal holding its profile-declared ``invalid`` marker yields no update and is counted in
     :attr:`invalid` (per field), so a sensor reporting "unknown" never becomes a real zero. A
     signal absent from a frame (a multiplexed one in another mode) yields no update either.
+    A sign-magnitude field (``sign_signal``) is negated where its sign signal is set: cantools
+    decodes the magnitude and the sign as two signals, and only the profile knows they are one.
     """
 
     def __init__(self, profile: VehicleProfile) -> None:
@@ -62,6 +64,12 @@ class FieldExtractor:
             total = sum(values)
             if rule.combine == "mean":
                 total /= len(values)
+            if rule.sign_signal is not None:
+                sign = signals.get(rule.sign_signal)
+                if sign is None:
+                    continue
+                if sign:
+                    total = -total
             out.append(FieldUpdate(frame.t, rule.field, total * rule.factor, frame.message,
                                    frame.channel))
         return out

@@ -1,9 +1,18 @@
 """Vehicle profiles: calib/vehicles/<name>.toml says which DBC signals give the vehicle state.
 
-A profile names the DBC, the E2E protection and timing of each message, the three state fields
+A profile names the DBC, the E2E protection and timing of each message, the state fields
 (angle, speed, torque) as sums or means of signals with their units, boolean flags the safety
 layer watches (driver override, kit fault) and the steering command message. Loading checks
 every name against the DBC, so a typo is one line naming the key instead of a silent zero later.
+
+A profile is needed only to say which signals are the vehicle state (``invehicle dump --dbc``
+inspects any DBC without one). Every field is optional: a car without a driver-torque signal
+simply has no ``[fields.torque]`` (then no ``[override]`` either: the override comes from a
+flag). A field's unit is the DBC's, read through the common spellings (``degrees``, ``°``,
+``kph``, ...), unless the profile states ``unit``, or ``scale`` (SI units per DBC unit) for a
+DBC whose unit cannot be converted alone (a wheel speed in rpm needs the tyre). A
+sign-magnitude value (a magnitude signal and a sign bit, common in opendbc's DBCs) names its
+sign with ``sign_signal``.
 
 Numbers have physical ranges, and the two that can switch a protection off are tied to the
 DBC: the override threshold must be a torque the torque signal can carry (else the override
@@ -26,11 +35,11 @@ from cantools.database import Database
 
 from ..bus.codec import E2EConfig, MessageCodec
 from ..bus.counter import POLICIES
-from ..bus.dbc import load_dbc
+from ..bus.dbc import load_dbc_report
 from ..bus.e2e import SCHEMES
 from ..errors import ConfigError, DbcError
 from ..paths import calib_dir, dbc_dir
-from .units import TO_SI, si_unit, to_si_factor
+from .units import FIELD_SI, canonical, known_units, si_unit, to_si_factor
 
 __all__ = ["FIELDS", "FieldRule", "FlagRule", "CommandSpec", "VehicleProfile", "load_profile",
            "profile_path"]
@@ -42,7 +51,11 @@ _COMMAND_KINDS = ("angle", "torque")
 
 @dataclass(frozen=True)
 class FieldRule:
-    """One state field: ``combine`` of ``signals`` of ``message``, times ``factor`` -> SI."""
+    """One state field: ``combine`` of ``signals`` of ``message``, times ``factor`` -> SI.
+
+    ``sign_signal``: sign-magnitude encoding, the value is negated where that signal is set.
+    ``unit`` is the canonical unit the factor comes from (``scale`` when the profile gave one).
+    """
 
     field: str
     message: str
@@ -52,6 +65,7 @@ class FieldRule:
     si_unit: str
     factor: float
     invalid: float | None
+    sign_signal: str | None = None
 
 
 @dataclass(frozen=True)
@@ -134,11 +148,11 @@ def load_profile(name_or_path: str | Path) -> VehicleProfile:
 _TOP_KEYS = ("name", "description", "dbc", "dbc_strict", "channels", "e2e", "e2e_defaults",
              "messages", "fields", "flags", "command", "override")
 _E2E_KEYS = ("checksum", "checksum_signal", "counter_signal", "counter_policy")
-_MESSAGE_KEYS = (*_E2E_KEYS, "period_ms", "timeout_ms", "e2e")
+_MESSAGE_KEYS = (*_E2E_KEYS, "period_ms", "timeout_ms", "e2e", "data_id")
 # (low, high) in the file's unit: CAN periods of 1 ms to 10 s, timeouts up to a minute.
 _TIMING_RANGES = {"period_ms": (1.0, 10_000.0), "timeout_ms": (1.0, 60_000.0)}
 _MAX_OVERRIDE_NM = 20.0  # a driver holding the wheel applies 1-5 Nm; beyond 20 nobody does
-_FIELD_KEYS = ("message", "signals", "combine", "unit", "invalid")
+_FIELD_KEYS = ("message", "signals", "combine", "unit", "scale", "invalid", "sign_signal")
 _FLAG_KEYS = ("message", "signal")
 _COMMAND_KEYS = ("message", "kind", "value_signal", "unit", "enable_signal", "fixed")
 _OVERRIDE_KEYS = ("driver_torque_nm",)
@@ -191,8 +205,10 @@ class _Builder:
         if not name.strip():
             raise self.fail("name", "must not be empty")
         dbc_path = self._dbc_path(self.get(raw, "dbc", str, ""))
+        strict = self.get(raw, "dbc_strict", bool, "", True)
         try:
-            db = load_dbc(dbc_path, strict=self.get(raw, "dbc_strict", bool, "", True))
+            db = load_dbc_report(dbc_path, strict=strict,
+                                 relax_hint="set dbc_strict = false in the profile").db
         except DbcError as exc:
             raise ConfigError(f"{self.path}: dbc: {exc}") from exc
         e2e = self._e2e(db)
@@ -201,8 +217,9 @@ class _Builder:
             name=name, description=self.get(raw, "description", str, "", ""), path=self.path,
             dbc_path=dbc_path, db=db, channels=self._channels(), e2e=e2e,
             fields=fields, flags=self._flags(db), command=self._command(db),
-            override_torque=self._override(db, fields["torque"]), raw=raw,
+            override_torque=self._override(db, fields.get("torque")), raw=raw,
         )
+        self._check_override_source(profile)
         try:
             codec = profile.codec()
         except ConfigError as exc:
@@ -211,6 +228,15 @@ class _Builder:
         if profile.command is not None:
             self._check_command_encodes(codec, profile.command)
         return profile
+
+    def _check_override_source(self, profile: VehicleProfile) -> None:
+        """A profile that steers must be able to see the driver take over: a torque field with
+        ``[override]``, or an ``override`` flag."""
+        if profile.command is not None and profile.override_torque is None \
+                and "override" not in profile.flags:
+            raise self.fail("command", "a profile that steers needs a driver override: "
+                                       "[fields.torque] with [override] driver_torque_nm, or "
+                                       "[flags.override]")
 
     def _unprotected(self, profile: VehicleProfile) -> frozenset[str]:
         """Watched messages with neither checksum nor counter; each must be declared."""
@@ -327,7 +353,21 @@ class _Builder:
             counter_signal=counter_signal, counter_policy=merged.get("counter_policy", "changed"),
             period_s=None if period is None else period / 1000.0,
             timeout_s=None if timeout is None else timeout / 1000.0,
+            data_id=self._data_id(table, where),
         )
+
+    def _data_id(self, table: dict, where: str) -> tuple[int, ...] | None:
+        """``data_id``: one number, or 16 (one per counter value), each 0..255 (vw_mqb)."""
+        value = table.get("data_id")
+        if value is None:
+            return None
+        values = [value] if isinstance(value, int) and not isinstance(value, bool) else value
+        if (not isinstance(values, list) or len(values) not in (1, 16)
+                or not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255
+                           for v in values)):
+            raise self.fail(where + "data_id", f"expected a number 0..255 or a list of 16, "
+                                               f"got {value!r}")
+        return tuple(values)
 
     def _fields(self, db: Database) -> dict[str, FieldRule]:
         tables = self.get(self.raw, "fields", dict, "")
@@ -337,9 +377,8 @@ class _Builder:
                 raise self.fail(f"fields.{name}", f"unknown field (known: {', '.join(FIELDS)})")
             out[name] = self._field(db, name, self.table(tables, name, "fields.", _FIELD_KEYS,
                                                           required=True))
-        missing = [f for f in FIELDS if f not in out]
-        if missing:
-            raise self.fail("fields", f"missing {', '.join(missing)}")
+        if not out:
+            raise self.fail("fields", f"name at least one of {', '.join(FIELDS)}")
         return out
 
     def _field(self, db: Database, name: str, table: dict) -> FieldRule:
@@ -355,23 +394,61 @@ class _Builder:
         combine = self.get(table, "combine", str, where, "sum")
         if combine not in _COMBINE:
             raise self.fail(where + "combine", f"must be one of {', '.join(_COMBINE)}")
-        unit = self._unit(message, signals, self.get(table, "unit", str, where, None), where)
+        sign = self.get(table, "sign_signal", str, where, None)
+        if sign is not None:
+            self._signal(message, sign, where + "sign_signal")
+            if sign in signals:
+                raise self.fail(where + "sign_signal", "must not be one of the field's signals")
         invalid = self.get(table, "invalid", _NUMBER, where, None)
-        return FieldRule(name, message.name, tuple(signals), combine, unit, si_unit(unit),
-                         to_si_factor(unit), None if invalid is None else float(invalid))
+        unit, si, factor = self._conversion(name, message, signals, table, where)
+        return FieldRule(name, message.name, tuple(signals), combine, unit, si, factor,
+                         None if invalid is None else float(invalid), sign)
+
+    def _conversion(self, name: str, message, signals: list[str], table: dict,
+                    where: str) -> tuple[str, str, float]:
+        """(unit, SI unit, factor) of a field: ``scale`` if given, else the unit (the
+        profile's, else the DBC's), which must convert to the field's SI unit."""
+        scale = self.get(table, "scale", _NUMBER, where, None)
+        stated = self.get(table, "unit", str, where, None)
+        if scale is not None:
+            if not math.isfinite(scale) or scale == 0:
+                raise self.fail(where + "scale", f"must be a finite non-zero number, "
+                                                 f"got {scale!r}")
+            if stated is not None:
+                raise self.fail(where + "scale", "give unit or scale, not both")
+            return "scale", FIELD_SI[name][0], float(scale)
+        unit = self._unit(message, signals, stated, where)
+        si = si_unit(unit)
+        if si not in FIELD_SI[name]:
+            hint = (f"give unit (known: {known_units()}) or scale ({FIELD_SI[name][0]} per "
+                    f"DBC unit)")
+            what = "no unit" if unit == "raw" else f"{unit!r}, which is not {_DIMENSION[name]}"
+            raise self.fail(where + ("unit" if stated else "signals"),
+                            f"{message.name} gives {what}; {hint}")
+        return unit, si, to_si_factor(unit)
 
     def _unit(self, message, signals: list[str], unit: str | None, where: str) -> str:
+        """The canonical unit: the profile's if stated (whatever the DBC's text says), else
+        the DBC's; ``raw`` where neither gives one."""
         dbc_units = {self._signal(message, s, where + "signals").unit or None for s in signals}
         dbc_units.discard(None)
-        if len(dbc_units) > 1:
+        if len({canonical(u) or u for u in dbc_units}) > 1:
             raise self.fail(where + "signals", f"signals have different units {sorted(dbc_units)}")
+        if unit is not None:
+            known = canonical(unit)
+            if known is None:
+                raise self.fail(where + "unit", f"unknown unit {unit!r} (known: "
+                                                f"{known_units()}, and common spellings)")
+            return known
         dbc_unit = next(iter(dbc_units), None)
-        unit = unit or dbc_unit or "raw"
-        if unit not in TO_SI:
-            raise self.fail(where + "unit", f"unknown unit {unit!r} (known: {', '.join(TO_SI)})")
-        if dbc_unit is not None and dbc_unit != unit:
-            raise self.fail(where + "unit", f"{unit!r} contradicts the DBC's {dbc_unit!r}")
-        return unit
+        if dbc_unit is None:
+            return "raw"
+        known = canonical(dbc_unit)
+        if known is None:
+            raise self.fail(where + "unit", f"the DBC's unit {dbc_unit!r} of {message.name} is "
+                                            f"not known: state unit (known: {known_units()}) "
+                                            f"or scale in the profile")
+        return known
 
     def _flags(self, db: Database) -> dict[str, FlagRule]:
         out = {}
@@ -400,6 +477,8 @@ class _Builder:
         value_signal = self.get(table, "value_signal", str, where)
         self._signal(message, value_signal, where + "value_signal")
         unit = self._unit(message, [value_signal], self.get(table, "unit", str, where, None), where)
+        if si_unit(unit) not in FIELD_SI[kind]:
+            raise self.fail(where + "unit", f"{unit!r} is not {_DIMENSION[kind]}")
         enable = self.get(table, "enable_signal", str, where)
         self._signal(message, enable, where + "enable_signal")
         fixed = self.get(table, "fixed", dict, where, {})
@@ -413,7 +492,7 @@ class _Builder:
         return CommandSpec(message.name, kind, value_signal, unit, to_si_factor(unit), enable,
                            dict(fixed))
 
-    def _override(self, db: Database, torque: FieldRule) -> float | None:
+    def _override(self, db: Database, torque: FieldRule | None) -> float | None:
         """The driver-torque threshold, in the torque field's unit; it must be one the torque
         signal can report (and, in Nm, one a human applies), or the override never trips."""
         table = self.table(self.raw, "override", "", _OVERRIDE_KEYS) or {}
@@ -421,9 +500,12 @@ class _Builder:
         value = self.get(table, "driver_torque_nm", _NUMBER, "override.", None)
         if value is None:
             return None
+        if torque is None:
+            raise self.fail(key, "needs [fields.torque] (without a torque signal the override "
+                                 "comes from [flags.override])")
         if not math.isfinite(value) or not value > 0:
             raise self.fail(key, f"must be a positive number, got {value!r}")
-        if torque.unit == "Nm" and value > _MAX_OVERRIDE_NM:
+        if torque.si_unit == "Nm" and value > _MAX_OVERRIDE_NM:
             raise self.fail(key, f"{value!r} Nm is more than a driver applies "
                                  f"(at most {_MAX_OVERRIDE_NM:g})")
         reach = self._torque_reach(db, torque)
@@ -447,8 +529,10 @@ class _Builder:
                     else (0, (1 << sig.length) - 1)
                 ends = tuple(sig.offset + sig.scale * r for r in raw)
             total += max(abs(e) for e in ends)
+        total *= torque.factor  # in the field's unit (SI, or raw)
         return total / len(torque.signals) if torque.combine == "mean" else total
 
 
+_DIMENSION = {"angle": "an angle", "speed": "a speed", "torque": "a torque"}
 _KIND_TEXT = {"dict": "a table", "list": "a list", "str": "a string", "bool": "true or false",
               "int or float": "a number"}

@@ -74,8 +74,14 @@ class EstimatorParams:
     reacquire_after: int = 5  # consecutive gated samples of one field -> accept it (a real step)
     history_s: float = 2.0  # s of posteriors kept for causal queries (inf: all, offline)
     prior_std: tuple[float, ...] = (math.radians(30.0), math.radians(100.0), 10.0, 3.0, 2.0)
+    # the measured fields whose age the state reports (what the safety layer's freshness
+    # check reads): angle and speed always; torque only where the car has a torque signal
+    fields: tuple[str, ...] = tuple(MEASURED)
 
     def __post_init__(self) -> None:
+        if not {"angle", "speed"} <= set(self.fields) <= set(MEASURED):
+            raise ConfigError(f"estimator: fields must hold angle and speed, and only "
+                              f"{', '.join(MEASURED)}; got {self.fields!r}")
         for name in ("angle_std", "speed_std", "torque_std", "angle_psd", "speed_psd",
                      "torque_psd", "history_s"):
             value = getattr(self, name)
@@ -102,7 +108,8 @@ class EstimatorParams:
         unit in its DBC). The override threshold is the one torque scale every profile states,
         and what torque matters for, so the dbw defaults (threshold 2 Nm) are scaled by it.
         """
-        params = cls()
+        params = cls(fields=tuple(f for f in MEASURED
+                                  if f in ("angle", "speed") or f in profile.fields))
         threshold = profile.override_torque
         if threshold is not None and threshold > 0:
             scale = threshold / 2.0
@@ -287,7 +294,7 @@ class StateEstimator:
                 f, q = self.transition(t - h.times[i])
                 x, p = kf_predict(x, p, f, q)
             seen = h.seen[i]
-        return state_from(t, x, p, seen)
+        return state_from(t, x, p, seen, self.params.fields)
 
     def latest(self) -> VehicleState | None:
         """The current posterior (at :attr:`time`)."""
@@ -316,9 +323,12 @@ class Posteriors(NamedTuple):
     seen: list[tuple[float, ...]]
 
 
-def state_from(t: float, x: np.ndarray, p: np.ndarray, seen: tuple[float, ...]) -> VehicleState:
-    """A VehicleState at ``t`` from a mean, a covariance and the fields' last sample times."""
+def state_from(t: float, x: np.ndarray, p: np.ndarray, seen: tuple[float, ...],
+               fields: tuple[str, ...] = tuple(MEASURED)) -> VehicleState:
+    """A VehicleState at ``t`` from a mean, a covariance and the fields' last sample times;
+    ``age`` holds the ``fields`` the vehicle has (a car without a torque signal has no torque
+    age, rather than one that is infinitely old and would keep the state stale for ever)."""
     values = [float(v) for v in np.ravel(x)]
     std = {c: math.sqrt(max(float(p[i, i]), 0.0)) for i, c in enumerate(COMPONENTS)}
-    age = {f: t - s for f, s in zip(MEASURED, seen, strict=True)}
+    age = {f: t - s for f, s in zip(MEASURED, seen, strict=True) if f in fields}
     return VehicleState(t, *values, std=std, age=age)

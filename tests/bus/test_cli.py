@@ -83,7 +83,7 @@ def test_dump_live_bus_reads_for_a_duration(dbw, mcast_group):
     assert dump.returncode == 0 and ended_by_itself, err
     lines = out.splitlines()
     assert all(CANDUMP.match(line) for line in lines)
-    assert all(" 107#" in line and "VEH_VEL_BRK=36 km/h" in line and line.endswith("  ok")
+    assert all(" 107#" in line and "VEH_VEL_BRK=36.0 km/h" in line and line.endswith("  ok")
                for line in lines)
     assert "rejected: none" in err
     # it read for its duration: several frames, and every one sent between its first and its

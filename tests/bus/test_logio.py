@@ -124,10 +124,35 @@ def test_writer_refuses_unknown_formats_and_folders(tmp_path, name, problem):
         check_writable(tmp_path / name)
 
 
-@pytest.mark.parametrize("name, problem", [("x.txt", "unknown log format '.txt'"),
+@pytest.mark.parametrize("name, problem", [("x.dat", "unknown log format '.dat'"),
                                            ("absent.log", "log file not found")])
 def test_reader_refuses_unknown_formats_and_missing_files(tmp_path, name, problem):
-    if name == "x.txt":
+    if name == "x.dat":
         (tmp_path / name).write_text("hello\n")
     with pytest.raises(LogFormatError, match=problem):
         LogReader(tmp_path / name)
+
+
+def test_our_candump_reader_gives_python_cans_frames(tmp_path):
+    """bus/candump.py reads candump -L itself (for speed); on well-formed lines it must give
+    exactly the frames python-can's CanutilsLogReader gives (error frames aside, which it keeps
+    whole where python-can drops their class and channel)."""
+    from can.io.canutils import CanutilsLogReader
+
+    lines = gzip.open(EXCERPT, "rt").read().splitlines()
+    lines += ["(1.000000) 0 100#0102 R", "(1.100000) can0 7FF#R", "(1.200000) can0 7FF#R3",
+              "(1.300000) can0 12345678#DEADBEEF T", "(1.400000) can0 123##1" + "00" * 12,
+              "(1.500000) can0 123##3" + "AB" * 8]
+    path = tmp_path / "x.log"
+    path.write_text("\n".join(lines) + "\n")
+
+    def key(m):
+        channel = f"can{m.channel}" if isinstance(m.channel, int) else str(m.channel)
+        return (m.timestamp, channel, m.arbitration_id, m.is_extended_id, m.is_remote_frame,
+                m.is_fd, m.bitrate_switch, m.error_state_indicator, m.dlc,
+                bytes(m.data or b""), m.is_rx)
+
+    ours = [key(m) for m in LogReader(path)]
+    with path.open() as fh:
+        theirs = [key(m) for m in CanutilsLogReader(fh)]
+    assert ours == theirs and len(ours) == 9036 + 6

@@ -282,7 +282,8 @@ def log_cases() -> list[Case]:
                               ((name, f"log:{content}:{suffix}"),), expect=name))
     for command, argv in commands.items():
         c.append(Case(f"log-{command}-missing", argv("{tmp}/absent.log"), (), "not found"))
-        c.append(Case(f"log-{command}-unknown-suffix", argv("{tmp}/x.txt"), (("x.txt", "file"),),
+        # (.txt is read: candump's console output is often saved as x.txt)
+        c.append(Case(f"log-{command}-unknown-suffix", argv("{tmp}/x.dat"), (("x.dat", "file"),),
                       "unknown log format"))
     c += [
         Case("log-replay-far-future-timestamp", ("replay", "{tmp}/ff.log", "--bus", VBUS, "-q"),

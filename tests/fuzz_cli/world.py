@@ -76,8 +76,16 @@ def _jpeg(seed: int) -> bytes:
     return buf.tobytes()
 
 
+# SteerReport1 frames of the dbw kit with their CRC and counter (angle k deg): a log that
+# `invehicle decode` accepts (a log from which nothing is accepted is an error)
+_GOOD_FRAMES = ("00000080001003BF", "0A000080001043C4", "1400008000108349", "1E0000800010C332",
+                "2800008000100302", "32000080001043C0", "3C000080001083F4", "460000800010C387",
+                "50000080001003D8", "5A000080001043A3")
+
+
 def _good_log() -> str:
-    return "".join(f"({100 + k * 0.01:.6f}) can0 100#{k:02X}\n" for k in range(10))
+    return "".join(f"({100 + k * 0.01:.6f}) can0 100#{data}\n"
+                   for k, data in enumerate(_GOOD_FRAMES))
 
 
 N_DRIVE_FRAMES = 20

@@ -1,0 +1,268 @@
+"""Every checksum scheme against test vectors from public sources, and a fuzz of the validator.
+
+Sources, per scheme (invehicle/bus/e2e.py SOURCES says the same):
+
+* ``vw_mqb``: 368 frames received from real cars (23 messages, all 16 counter values each),
+  opendbc's test_checksums.py (MIT), in tests/fixtures/opendbc/vw_mqb_vectors.json;
+* ``vw_pq``: frames of a real 2006 VW Passat B6 powertrain bus (a PCAN-View trace published in
+  rusefi/rusefi_documentation, OEM-Docs/VAG/2006-Passat-B6/
+  passat-b6-stock-ecu-ecu-ptcan-fast-acceleration1.trc; the frames are quoted as test vectors,
+  the log itself is not vendored: it carries no licence);
+* ``honda``: opendbc's LKAS_HUD vectors (standard and extended ID, counters 0..3);
+* ``toyota``: STEERING_LKA frames of the real RAV4 log (tests/fixtures/rav4);
+* ``j1850``: the check values in ../shared/reference/vehicle-bus.md (test_e2e_vectors.py);
+* ``hyundai_crc8``: the parameters opendbc publishes (CRC-8 poly 0x1D, init 0xFD, final XOR
+  0xDF), checked against crccheck's independent generic CRC;
+* ``subaru``, ``hyundai_nibble``, ``gm``: the formulas opendbc's car code and panda's safety
+  code publish, recomputed here independently (byte by byte) on frames encoded with the
+  makes' own opendbc DBCs.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import reduce
+
+import can
+import pytest
+from crccheck.crc import Crc8Base
+from hypothesis import given
+from hypothesis import strategies as st
+
+from invehicle.bus.bitfield import field_of
+from invehicle.bus.codec import E2EConfig, MessageCodec
+from invehicle.bus.dbc import load_dbc
+from invehicle.bus.e2e import SCHEMES, SOURCES, VW_MQB_DATA_IDS, E2EContext, crc8_j1850
+from invehicle.bus.inspect import inspect_dbc
+from invehicle.bus.validate import DecodedFrame, FrameValidator, Rejection
+from invehicle.paths import project_root
+
+from .helpers import fuzz_settings
+
+OPENDBC = project_root() / "tests" / "fixtures" / "opendbc"
+MQB_VECTORS = json.loads((OPENDBC / "vw_mqb_vectors.json").read_text())["vw_mqb"]
+
+# (frame ID, checksum byte, frames) of a real Passat B6 (see the module docstring)
+PASSAT_FRAMES = {
+    0x480: (7, ["54088211190006D0", "54089711190006C5", "5408AB11190006F9",
+                "8408BF111900063D", "8408D31119000651", "8408E71119000665"]),  # Motor_5
+    0x38A: (0, ["B501B400", "C501C400", "D501D400", "E501E400", "F501F400", "05010400"]),
+    0x5C0: (7, ["C1687CA6210188DB", "C2687CA6210188D8", "C3687CA6210188D9",
+                "C4687CA6210188DE", "C5687CA6210188DF", "C6687CA6210188DC"]),  # EPB_1
+    0x4A8: (7, ["E1000000000010F1", "0601000000002027", "0C0100000000303D",
+                "0C0100000000404D", "1F0100000000504E", "0C0100000000606D"]),  # Bremse_5
+    0x050: (3, ["00F0A858", "00F0B848", "00F0C838", "00F0D828", "00F0E818", "00F0F808"]),
+    0x0D0: (0, ["BFC0720D0000", "ABD0760D0000", "9FE0720D0000", "9AF0670D0000",
+                "53005E0D0000", "4B10560D0000", "62204F0D0000", "7430490D0000"]),
+}
+
+
+def _context(db_path, name: str, checksum: str = "CHECKSUM", counter: str | None = "COUNTER",
+             data_id=None) -> E2EContext:
+    db = load_dbc(db_path, strict=False)
+    message = db.get_message_by_name(name)
+    signals = {s.name: s for s in message.signals}
+    return E2EContext(message.frame_id, bool(message.is_extended_frame),
+                      field_of(signals[checksum]),
+                      field_of(signals[counter]) if counter in signals else None, data_id)
+
+
+def test_every_scheme_names_its_source():
+    assert set(SOURCES) == set(SCHEMES)
+
+
+@pytest.mark.parametrize("entry", MQB_VECTORS, ids=[e["message"] for e in MQB_VECTORS])
+def test_vw_mqb_real_frames_all_counter_values(entry):
+    counter = "COUNTER_DISABLED" if entry["message"] == "Getriebe_11" else "COUNTER"
+    ctx = _context(OPENDBC / "vw_mqb.dbc", entry["message"], counter=counter,
+                   data_id=VW_MQB_DATA_IDS[int(entry["id"], 16)])
+    frames = [bytes.fromhex(f) for f in entry["frames"]]
+    assert len(frames) == 16
+    for data in frames:
+        assert SCHEMES["vw_mqb"].compute(ctx, data) == data[0], data.hex()
+
+
+@pytest.mark.parametrize("frame_id", sorted(PASSAT_FRAMES), ids=hex)
+def test_vw_pq_xor_on_a_real_passat(frame_id):
+    byte, frames = PASSAT_FRAMES[frame_id]
+    for text in frames:
+        data = bytes.fromhex(text)
+        ctx = E2EContext(frame_id, False, _byte_field(byte))
+        assert SCHEMES["vw_pq"].compute(ctx, data) == data[byte], text
+        assert reduce(lambda a, b: a ^ b, (v for i, v in enumerate(data) if i != byte), 0) \
+            == data[byte]
+
+
+def _byte_field(byte: int):
+    from invehicle.bus.bitfield import BitField
+
+    return BitField("CHECKSUM", tuple((byte, k) for k in range(8)))
+
+
+@pytest.mark.parametrize("name, expected", [("LKAS_HUD", [11, 10, 9, 8]),
+                                            ("LKAS_HUD_A", [4, 3, 2, 1])])
+def test_honda_lkas_hud_standard_and_extended_ids(name, expected):
+    path = OPENDBC / "honda_civic_hatchback_ex_2017_can_generated.dbc"
+    ctx = _context(path, name)
+    message = load_dbc(path, strict=False).get_message_by_name(name)
+    assert message.is_extended_frame == (name == "LKAS_HUD_A")
+    got = []
+    for counter in range(4):
+        values = {s.name: 0 for s in message.signals}
+        values.update(LKAS_READY=1, LKAS_STATE_CHANGE=1, STEERING_REQUIRED=1, SOLID_LANES=1,
+                      COUNTER=counter)
+        got.append(SCHEMES["honda"].compute(ctx, message.encode(values, strict=False)))
+    assert got == expected
+
+
+def test_hyundai_crc8_against_an_independent_crc():
+    class HyundaiCrc8(Crc8Base):  # opendbc's parameters; crccheck's own table-free engine
+        _poly = 0x1D
+        _initvalue = 0xFD ^ 0xDF
+        _xor_output = 0xDF
+
+    ctx = _context(OPENDBC / "hyundai_kia_generic.dbc", "LKAS11", "CF_Lkas_Chksum",
+                   "CF_Lkas_MsgCount")
+    assert ctx.checksum.byte == 6
+    for seed in range(200):
+        data = bytes((seed * 37 + k * 11) % 256 for k in range(8))
+        assert SCHEMES["hyundai_crc8"].compute(ctx, data) == \
+            HyundaiCrc8.calc(data[:6] + data[7:8])
+    # FCA11: the checksum in the last byte, over the seven before it
+    fca = _context(OPENDBC / "hyundai_kia_generic.dbc", "FCA11", "CR_FCA_ChkSum", None)
+    data = bytes(range(10, 18))
+    assert SCHEMES["hyundai_crc8"].compute(fca, data) == HyundaiCrc8.calc(data[:7])
+
+
+def test_hyundai_nibble_sum_as_pandas_safety_defines_it():
+    # TCS13-like layout: checksum in the low nibble of byte 6 (panda: 0x394 checks it so)
+    from invehicle.bus.bitfield import BitField
+
+    ctx = E2EContext(0x260, False, BitField("CHK", tuple((7, k) for k in range(4))))
+    for seed in range(100):
+        data = bytearray((seed * 13 + k * 29) % 256 for k in range(8))
+        data[7] &= 0xF0
+        total = sum((b & 0xF) + (b >> 4) for b in data)
+        assert SCHEMES["hyundai_nibble"].compute(ctx, bytes(data)) == (16 - total % 16) % 16
+
+
+def test_subaru_sum_of_id_and_bytes():
+    ctx = _context(OPENDBC / "subaru_global_2017_generated.dbc", "Throttle")
+    assert ctx.checksum.byte == 0
+    for seed in range(100):
+        data = bytes((seed * 7 + k * 53) % 256 for k in range(8))
+        expected = (0x40 + sum(data[1:])) & 0xFF  # ID 0x040: one ID byte
+        assert SCHEMES["subaru"].compute(ctx, data) == expected
+
+
+@pytest.mark.parametrize("active, command, counter", [(1, 100, 1), (0, 0, 0), (1, -300, 3),
+                                                      (1, 1023, 2), (1, -1024, 1)])
+def test_gm_steering_command_as_opendbc_packs_it(active, command, counter):
+    path = OPENDBC / "gm_global_a_powertrain_generated.dbc"
+    message = load_dbc(path, strict=False).get_message_by_name("ASCMLKASteeringCmd")
+    checksum = (0x1000 - (active << 11) - (command & 0x7FF) - counter) & 0xFFF  # opendbc gmcan
+    data = message.encode({"RollingCounter": counter, "LKASteeringCmdActive": active,
+                           "LKASteeringCmd": command, "LKASteeringCmdChecksum": checksum})
+    ctx = _context(path, "ASCMLKASteeringCmd", "LKASteeringCmdChecksum", "RollingCounter")
+    assert SCHEMES["gm"].compute(ctx, data) == checksum
+
+
+def test_toyota_scheme_on_real_steering_frames():
+    ctx = _context(project_root() / "dbc" / "toyota_nodsu_pt.dbc", "STEERING_LKA")
+    for text in ("BE000000A9", "F2000000DD", "F4000000DF", "F6000000E1"):
+        data = bytes.fromhex(text)
+        assert SCHEMES["toyota"].compute(ctx, data) == data[-1]
+
+
+def test_j1850_check_value():
+    assert crc8_j1850(b"123456789") == 0x4B
+
+
+def test_bit_positions_agree_with_cantools_encoder():
+    """For every signal of every fixture DBC: value bit k lands where field_of says."""
+    checked = 0
+    for path in sorted(OPENDBC.glob("*.dbc")):
+        db = load_dbc(path, strict=False)
+        for message in db.messages[:40]:
+            used: dict[tuple[int, int], int] = {}
+            for signal in message.signals:
+                for pos in field_of(signal).positions:
+                    used[pos] = used.get(pos, 0) + 1
+            if any(n > 1 for n in used.values()):
+                continue  # overlapping signals (a non-strict DBC): cantools' encoder garbles
+            for signal in message.signals:
+                if signal.multiplexer_ids or signal.is_multiplexer or signal.length > 32:
+                    continue
+                field = field_of(signal)
+                if field.end > message.length:
+                    continue  # does not fit its message (accepted non-strict)
+                for k in (0, signal.length - 1):
+                    value = 1 << k
+                    if signal.is_signed and k == signal.length - 1:
+                        value = -value
+                    data = _encode_one(message, signal, value)
+                    if data is None:
+                        continue
+                    byte, bit = field.positions[k]
+                    assert data[byte] & (1 << bit), (path.name, message.name, signal.name, k)
+                    checked += 1
+    assert checked > 1000
+
+
+def _encode_one(message, signal, raw):
+    values = {s.name: 0 for s in message.signals}
+    values[signal.name] = raw
+    try:
+        return message.encode(values, scaling=False, strict=False, padding=False)
+    except Exception:  # a message cantools cannot encode with zeros (multiplexed): skipped
+        return None
+
+
+_CODECS = {}
+
+
+def _inspected(name: str) -> MessageCodec:
+    if name not in _CODECS:
+        _CODECS[name] = inspect_dbc(OPENDBC / name).codec
+    return _CODECS[name]
+
+
+@fuzz_settings(400)
+@given(dbc=st.sampled_from(["vw_mqb.dbc", "vw_pq.dbc", "subaru_global_2017_generated.dbc",
+                            "honda_civic_hatchback_ex_2017_can_generated.dbc"]),
+       pick=st.integers(0, 10_000), payload=st.binary(max_size=64), t=st.floats(),
+       flip=st.integers(0, 63))
+def test_the_validator_never_raises_on_any_scheme(dbc, pick, payload, t, flip):
+    codec = _inspected(dbc)
+    protected = [s for s in codec.specs.values() if s.scheme is not None]
+    spec = protected[pick % len(protected)]
+    validator = FrameValidator(codec)
+    data = (payload + bytes(spec.length))[: spec.length] if pick % 3 else payload
+    msg = can.Message(timestamp=t, arbitration_id=spec.message.frame_id,
+                      is_extended_id=spec.message.is_extended_frame, data=data,
+                      dlc=min(len(data), 8), is_fd=len(data) > 8)
+    verdict = validator.check(msg)
+    assert isinstance(verdict, (DecodedFrame, Rejection))
+
+
+@pytest.mark.parametrize("scheme", sorted(SCHEMES))
+def test_every_single_bit_flip_of_an_encoded_frame_is_caught_or_harmless(scheme):
+    """Encode with each scheme's codec and flip every bit: the checksum must catch every flip
+    in the bytes it covers (a flip of an uncovered bit is not its business)."""
+    dbc = project_root() / "dbc" / "dbw.dbc"
+    db = load_dbc(dbc)
+    if SCHEMES[scheme].width == 4 or scheme == "gm":
+        pytest.skip("a 4-bit field, or GM's sum of the low bits only: covered by the vectors")
+    config = E2EConfig(checksum=scheme, checksum_signal="CRC", counter_signal="RC",
+                       data_id=(0x11,) * 16 if SCHEMES[scheme].needs_data_id else None)
+    codec = MessageCodec(db, {"VehicleVelocity": config})
+    data = codec.encode("VehicleVelocity", {"VEH_VEL_BRK": 12.3, "VEH_VEL_PRPL": 4.5,
+                                            "DIR_SRC": 1}, counter=2)
+    spec = codec.spec("VehicleVelocity")
+    assert spec.checksum_ok(data)
+    caught = 0
+    for bit in range(56):
+        flipped = bytearray(data)
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        caught += not spec.checksum_ok(flipped)
+    assert caught == 56, caught  # CRCs, sums and XOR catch every single-bit flip
