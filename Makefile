@@ -22,9 +22,12 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check invehicle tests tools
 
+# The safety-critical modules' tests run once, in the second run, under the coverage gate.
+COVERED := tests/control tests/runtime/test_sync.py
+
 test: $(STAMP) lint
-	$(PY) -m pytest
-	$(PY) -m pytest -q -p no:cacheprovider tests/control tests/runtime/test_sync.py --cov --cov-config=tests/control/coverage.ini
+	$(PY) -m pytest --ignore=tests/control --ignore=tests/runtime/test_sync.py
+	$(PY) -m pytest -q -p no:cacheprovider $(COVERED) --cov --cov-config=tests/control/coverage.ini
 
 bench: $(STAMP)
 	$(PY) tools/bench/bus.py

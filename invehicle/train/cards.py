@@ -14,7 +14,7 @@ from ..model.checkpoint import load_checkpoint, weights_sha256
 from .evaluate import EvalRow
 from .summary import machine
 
-__all__ = ["write_card"]
+__all__ = ["write_card", "write_dagger_card"]
 
 
 def _fmt(v: float | None) -> str:
@@ -73,3 +73,46 @@ def _recipe(cfg: Any) -> str:
             f"{cfg.epochs} epochs, batch {cfg.batch} clips / {cfg.frame_batch} frames, gradient "
             f"norm clipped at {cfg.clip_grad:g}, mirroring {cfg.mirror}, weight average "
             f"{average}, seed {cfg.seed}")
+
+
+def write_dagger_card(ckpt_path: Path, rows: list[dict], chosen: dict, table: list[str],
+                      command: str, labels: str) -> Path:
+    """The card of a model released from a DAgger run (:mod:`invehicle.train.dagger`).
+
+    Its numbers are the run's own: the rounds' validation-seed table (what chose the round).
+    Held-out numbers are not written here, since the release must not depend on them; they
+    are in docs/results.md, measured afterwards by tools/closed_loop_sim.py.
+    """
+    ckpt = load_checkpoint(ckpt_path)
+    cfg = ckpt.config.to_dict()
+    params = sum(int(t.numel()) for t in ckpt.state_dict.values() if hasattr(t, "numel"))
+    norm = ckpt.norm
+    lines = [
+        f"# {ckpt_path.name}", "",
+        f"{ckpt.kind}, feedback mode **{ckpt.feedback_mode}**, {params:,} parameters "
+        f"(tensors in the state dict), {ckpt_path.stat().st_size / 1e6:.1f} MB. Released "
+        f"{_dt.date.today().isoformat()} on {machine()}. Weights SHA-256 "
+        f"`{weights_sha256(ckpt.state_dict)}` (checked on every load).", "",
+        "## Data", "",
+        f"Labels: {labels}", "",
+        f"DAgger round {chosen['round']} of {len(rows) - 1}, chosen on the validation seeds "
+        f"(best autonomy, then fewest interventions): {chosen['train_frames']} training "
+        f"frames from {chosen['drives']} drives. Trained on `{ckpt.provenance.get('data')}`.",
+        "",
+        "## Reproduce", "", "```sh", command, "```", "",
+        "## Rounds (lock-step closed loop on the validation seeds)", "", *table, "",
+        "Held-out seeds (1000 and up) are reported in docs/results.md, measured after the "
+        "release with tools/closed_loop_sim.py; no choice was made on them.", "",
+        "## Input and output", "",
+        f"Input: {_input(cfg)}. Output: (speed m/s, torque, steering-wheel angle rad, positive "
+        "= left), unstandardised with the stored statistics: mean "
+        f"{[round(v, 4) for v in norm.mean]}, std {[round(v, 4) for v in norm.std]}, "
+        f"labelled {list(norm.labelled)} (unlabelled fields are reported as NaN).", "",
+        "Use: `invehicle demo --checkpoint models/" + ckpt_path.name + "`, `invehicle sim "
+        "drive --checkpoint models/" + ckpt_path.name + " --seeds 1000-1019`, "
+        "`StreamingPredictor.from_checkpoint(path)` (invehicle/model/streaming.py).", "",
+        "## Config", "", "```", *(f"{k} = {v}" for k, v in cfg.items()), "```", "",
+    ]
+    card = ckpt_path.with_suffix(".md")
+    card.write_text("\n".join(lines))
+    return card

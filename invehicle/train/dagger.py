@@ -236,6 +236,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=d.epochs)
     p.add_argument("--jobs", type=int, default=d.jobs)
     p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--release", type=Path, metavar="PT",
+                   help="copy the chosen round's checkpoint to PT (e.g. "
+                        "models/deep_steering_sim.pt) and write its model card beside it; then "
+                        "run tools/export_models.py PT for the ONNX file")
     p.add_argument("--train-arg", action="append", default=[], dest="train_args",
                    metavar="ARG", help="passed to every invehicle train (repeatable), e.g. "
                    "--train-arg=--feedback --train-arg=measured (model options apply to round "
@@ -252,11 +256,42 @@ def main(argv: list[str] | None = None) -> int:
                        val_seeds=tuple(args.val_seeds), val_s=args.val_s, beta0=args.beta0,
                        beta_decay=args.beta_decay, epochs0=args.epochs0, epochs=args.epochs,
                        jobs=args.jobs, threads=args.threads, train_args=args.train_args)
+    if args.release is not None and args.release.suffix != ".pt":
+        raise SystemExit(f"--release {args.release}: must name a .pt file")
     rows = run_dagger(cfg)
     best = best_round(rows)
     sys.stdout.write("\n".join(round_table(rows)) + f"\nchosen on the validation seeds: round "
                      f"{best['round']}, {best['checkpoint']}\n")
+    if args.release is not None:
+        release(best, rows, args.release, _command(argv))
+        sys.stdout.write(f"released {args.release} and {args.release.with_suffix('.md')}\n")
     return 0
+
+
+def _command(argv: list[str] | None) -> str:
+    words = sys.argv[1:] if argv is None else argv
+    return "python -m invehicle.train.dagger " + " ".join(words)
+
+
+def release(best: dict, rows: list[dict], target: Path, command: str) -> None:
+    """Copy the chosen checkpoint to ``target`` (atomically) and write its card.
+
+    A release replaces the project's own released file, so it is overwritten; the checkpoint
+    is loaded first (its weights' SHA-256 verified), so a damaged file is never released.
+    """
+    from ..model.checkpoint import load_checkpoint
+    from ..outputs import atomic_path
+    from .cards import write_dagger_card
+
+    source = Path(best["checkpoint"])
+    load_checkpoint(source)
+    with atomic_path(target, force=True) as tmp:
+        shutil.copyfile(source, tmp)
+    labels = ("the expert's command (the reference controller's pure pursuit on ground truth) "
+              "at every frame, for the human's demonstrations and for the model's own drives; "
+              "the fed-back state is the measured one (the car's own angle, speed and torque "
+              "on the bus), never the label.")
+    write_dagger_card(target, rows, best, round_table(rows), command, labels)
 
 
 if __name__ == "__main__":

@@ -130,3 +130,27 @@ def test_dagger_rounds_betas_seeds_and_the_choice_on_validation():
     assert best_round(rows)["round"] == 2
     table = round_table(rows)
     assert len(table) == 5 and "| 1 | 0.50 |" in table[3] and "97.0%" in table[3]
+
+
+def test_dagger_release_copies_the_chosen_checkpoint_and_writes_its_card(tmp_path):
+    from invehicle.errors import ModelError
+    from invehicle.model.checkpoint import load_checkpoint, weights_sha256
+    from invehicle.train.dagger import release
+
+    source = models_dir() / "deep_steering_sim.pt"
+    row = {"beta": 0.0, "drives": 4, "train_frames": 100, "val_rmse_rad": 0.01,
+           "driven_autonomy_pct": None, "val_interventions": 2, "val_per_10km": 3.0,
+           "val_offset_p95_m": 0.4, "val_autonomy_pct": 90.0, "round": 0,
+           "checkpoint": str(source)}
+    target = tmp_path / "models" / "released.pt"
+    release(row, [row], target, "python -m invehicle.train.dagger -o runs/dagger")
+    assert target.read_bytes() == source.read_bytes()
+    card = target.with_suffix(".md").read_text()
+    sha = weights_sha256(load_checkpoint(source).state_dict)
+    assert sha in card and "python -m invehicle.train.dagger -o runs/dagger" in card
+    assert "| 0 | 0.00 | 4 | 100 |" in card and "expert" in card
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes(source.read_bytes()[:1000])
+    with pytest.raises(ModelError, match="not a readable PyTorch checkpoint"):
+        release({**row, "checkpoint": str(damaged)}, [row], tmp_path / "x.pt", "cmd")
+    assert not (tmp_path / "x.pt").exists()
