@@ -104,7 +104,10 @@ SIM_SIZE = "320x240"
 
 SIM_ENTRIES = [
     Entry("PilotNet", "pilotnet", recipe=SIM_PILOTNET_RECIPE),
-    Entry("deep_steering", recipe=SIM_DS_RECIPE, release="deep_steering_sim.pt"),
+    # behaviour cloning only: the open-loop table. The released sim model drives, so it comes
+    # from DAgger (python -m invehicle.train.dagger --release models/deep_steering_sim.pt);
+    # this suite must not replace it with a model that leaves the lane.
+    Entry("deep_steering", recipe=SIM_DS_RECIPE),
     Entry("deep_steering no_residual", ablation="no_residual", recipe=SIM_DS_RECIPE),
     Entry("deep_steering no_feedback", ablation="no_feedback", recipe=SIM_DS_RECIPE),
     Entry("deep_steering no_convlstm", ablation="no_convlstm", recipe=SIM_DS_RECIPE),
