@@ -169,7 +169,11 @@ def test_reference_controller_drives_with_full_autonomy(runs):
     # engaged on every scored tick, and the scored time covers every one of them
     engaged = r["engaged_ticks"]
     assert 0 < engaged == r["lateral_offset_all_m"]["n"] == r["lateral_offset_m"]["n"], r
-    assert r["elapsed_s"] >= (engaged - 1) * SIM_DT, r
+    # elapsed runs on the wall clock from the first engaged tick, which may itself have been
+    # late by up to the run's largest tick lag (a stall past 50 ms pauses the clock instead);
+    # the report rounds to 1 ms
+    late_s = r["plant"]["max_tick_lag_ms"] / 1e3
+    assert r["elapsed_s"] >= (engaged - 1) * SIM_DT - late_s - 1e-3, r
     assert r["lateral_offset_m"]["max_abs"] < 0.6
     assert r["bad_crc"] == 0 and r["bad_rc"] == 0
     # the kit accepted every command it received, none the controller did not send
