@@ -47,11 +47,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from invehicle.bus.logio import LogReader
 from invehicle.runtime.report import read_table
 
 from .conftest import note
 from .helpers import (
     CLOCK_EPS_S,
+    CMD_ID,
+    REPORT_ID,
+    VELOCITY_ID,
     BusLog,
     CommandLog,
     Procs,
@@ -325,7 +329,16 @@ def test_flood_is_counted_and_does_not_stop_steering_for_nothing(faults):
     assert on_bus.size and None not in rows, "a command on the bus that no tick of the runtime sent"
     ticked = np.flatnonzero(cmds.sent)
     ticked = ticked[(ticked >= rows[0]) & (ticked <= rows[-1])]
-    assert rows == list(ticked), "commands the runtime sent during the flood missing on the bus"
+    # udp_multicast has no single bus: each receiver keeps its own datagrams, and a witness
+    # starved of CPU under the flood drops some from its full socket buffer. Its own loss is
+    # measured here, from the flood frames it recorded against those the injector sent, and a
+    # missing command must be explained by it; every command it did record is in order.
+    witness_lost = sent["sent"] - _flood_frames_recorded(r["tmp"] / "bus.log", sent)
+    missing = sorted(set(ticked.tolist()) - set(rows))
+    assert rows == sorted(set(rows)) and set(rows) <= set(ticked.tolist()), rows
+    assert len(missing) <= max(witness_lost, 0), (
+        f"commands the runtime sent during the flood missing on the bus: {missing}, but the "
+        f"witness lost only {witness_lost} flood frames")
     explained = [cmds.grid_bound(k, PERIOD_S) - (cmds.t[k] - cmds.t[k - 1]) for k in rows[1:]]
     gaps = np.diff(on_bus)
     unknown = r["summary"]["reader"]["rejected"].get("unknown_id", 0)
@@ -336,6 +349,13 @@ def test_flood_is_counted_and_does_not_stop_steering_for_nothing(faults):
          f"{min(explained) * 1e3:.1f} ms to spare; {len(during)} disengagements during it")
     assert min(explained) >= -CLOCK_EPS_S, "the commander went silent beyond its own lateness"
     assert unknown >= 0.95 * sent["sent"], (unknown, sent)
+
+
+def _flood_frames_recorded(path: Path, sent: dict) -> int:
+    """Frames of IDs the DBC does not know (the flood's) that the witness recorded."""
+    known = {CMD_ID, REPORT_ID, VELOCITY_ID}
+    return sum(1 for msg in LogReader(path) if msg.arbitration_id not in known
+               and sent["first"] - 1.0 <= msg.timestamp <= sent["last"] + 1.0)
 
 
 def test_run_ends_cleanly_with_the_reasons_in_the_summary(faults):
