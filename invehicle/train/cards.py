@@ -44,18 +44,27 @@ def write_card(ckpt_path: Path, trained: Any, by_name: dict[str, EvalRow], rows:
         "| model | angle RMSE (rad) | frames | note |", "|---|---|---|---|",
         *[f"| {r.name}{' (this model)' if r.name == row.name else ''} | {_fmt(r.rmse)} | "
           f"{r.frames} | {r.note} |" for r in rows], "",
+        *_input_output_config(cfg, norm,
+                              "Use: `StreamingPredictor.from_checkpoint(path)` "
+                              "(invehicle/model/streaming.py), `invehicle eval --checkpoint "
+                              f"models/{ckpt_path.name} --data udacity:DIR`."),
+    ]
+    card = ckpt_path.with_suffix(".md")
+    card.write_text("\n".join(lines))
+    return card
+
+
+def _input_output_config(cfg: dict[str, Any], norm: Any, use: str) -> list[str]:
+    """The sections every card ends with: what goes in and out, how to use it, the config."""
+    return [
         "## Input and output", "",
         f"Input: {_input(cfg)}. Output: (speed m/s, torque, steering-wheel angle rad, positive "
         "= left), unstandardised with the stored statistics: mean "
         f"{[round(v, 4) for v in norm.mean]}, std {[round(v, 4) for v in norm.std]}, "
         f"labelled {list(norm.labelled)} (unlabelled fields are reported as NaN).", "",
-        "Use: `StreamingPredictor.from_checkpoint(path)` (invehicle/model/streaming.py), "
-        f"`invehicle eval --checkpoint models/{ckpt_path.name} --data udacity:DIR`.", "",
+        use, "",
         "## Config", "", "```", *(f"{k} = {v}" for k, v in cfg.items()), "```", "",
     ]
-    card = ckpt_path.with_suffix(".md")
-    card.write_text("\n".join(lines))
-    return card
 
 
 def _input(cfg: dict[str, Any]) -> str:
@@ -103,15 +112,11 @@ def write_dagger_card(ckpt_path: Path, rows: list[dict], chosen: dict, table: li
         "## Rounds (lock-step closed loop on the validation seeds)", "", *table, "",
         "Held-out seeds (1000 and up) are reported in docs/results.md, measured after the "
         "release with tools/closed_loop_sim.py; no choice was made on them.", "",
-        "## Input and output", "",
-        f"Input: {_input(cfg)}. Output: (speed m/s, torque, steering-wheel angle rad, positive "
-        "= left), unstandardised with the stored statistics: mean "
-        f"{[round(v, 4) for v in norm.mean]}, std {[round(v, 4) for v in norm.std]}, "
-        f"labelled {list(norm.labelled)} (unlabelled fields are reported as NaN).", "",
-        "Use: `invehicle demo --checkpoint models/" + ckpt_path.name + "`, `invehicle sim "
-        "drive --checkpoint models/" + ckpt_path.name + " --seeds 1000-1019`, "
-        "`StreamingPredictor.from_checkpoint(path)` (invehicle/model/streaming.py).", "",
-        "## Config", "", "```", *(f"{k} = {v}" for k, v in cfg.items()), "```", "",
+        *_input_output_config(cfg, norm,
+                              f"Use: `invehicle demo --checkpoint models/{ckpt_path.name}`, "
+                              f"`invehicle sim drive --checkpoint models/{ckpt_path.name} "
+                              "--seeds 1000-1019`, `StreamingPredictor.from_checkpoint(path)` "
+                              "(invehicle/model/streaming.py)."),
     ]
     card = ckpt_path.with_suffix(".md")
     card.write_text("\n".join(lines))
