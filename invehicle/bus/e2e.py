@@ -13,7 +13,7 @@ named per scheme in :data:`SOURCES`:
 ``toyota``                length + ID bytes + every other byte, & 0xFF
 ``honda``                 4 bits: 8 - (sum of the nibbles of ID and payload), +3 for 29-bit IDs
 ``hyundai_crc8``          CRC-8 (poly 0x1D, register 0x22, final XOR 0xDF) over every other byte
-``hyundai_nibble``        4 bits: -(sum of the payload's nibbles) mod 16
+``hyundai_nibble``        4 bits: -(sum of the nibbles up to the checksum's byte) mod 16
 ``subaru``                ID bytes + every other byte, & 0xFF
 ``vw_pq``                 XOR of every other byte
 ``vw_mqb``                AUTOSAR E2E profile 2: CRC-8H2F (poly 0x2F) over every other
@@ -142,7 +142,10 @@ def _hyundai_crc8(ctx: E2EContext, data: bytes) -> int:
 
 
 def _hyundai_nibble(ctx: E2EContext, data: bytes) -> int:
-    total = sum((b & 0xF) + (b >> 4) for b in ctx.checksum.without(data))
+    # the bytes up to the checksum's own, as panda sums them: TCS13 (checksum in byte 6) leaves
+    # out byte 7, and real TCS13 frames fail if it is summed
+    last = max(byte for byte, _ in ctx.checksum.positions)
+    total = sum((b & 0xF) + (b >> 4) for b in ctx.checksum.without(data)[:last + 1])
     return -total % 16
 
 
@@ -190,10 +193,15 @@ SCHEMES: dict[str, Scheme] = {s.name: s for s in (
 SOURCES: dict[str, str] = {
     "j1850": "../shared/reference/vehicle-bus.md (the kit's CRC and the J1850 check values)",
     "toyota": "../shared/reference/vehicle-bus.md; real STEERING_LKA frames of the RAV4 log",
-    "honda": "opendbc (MIT): honda_checksum and test_checksums.py LKAS_HUD vectors",
+    "honda": "opendbc (MIT): honda_checksum and test_checksums.py LKAS_HUD vectors; every frame "
+             "of a real 2016 Civic (tests/fixtures/civic2016, pixmoving-moveit/civic-hack, MIT) "
+             "and frames of a real 2019 Civic Type R (ElDominio/CANBUSlogs)",
     "hyundai_crc8": "opendbc (MIT): hyundaican.py, CRC8 J1850 table, init 0xFD, xor 0xDF "
-                    "(register 0x22)",
-    "hyundai_nibble": "opendbc safety (MIT): hyundai.h hyundai_compute_checksum (sum of nibbles)",
+                    "(register 0x22); YRS11/YRS12 frames of a real Kona (ElDominio/CANBUSlogs)",
+    "hyundai_nibble": "opendbc safety (MIT): hyundai.h hyundai_compute_checksum (sum of nibbles "
+                      "up to the checksum's byte); TCS13 frames of a real Kona EV "
+                      "(projectgus/hyundai-kona-ev-can-logs), EMS16 frames of a real 2013 Kia "
+                      "(rusefi/rusefi_documentation)",
     "subaru": "opendbc (MIT): subaru_checksum",
     "vw_pq": "opendbc (MIT): xor_checksum, used for vw_pq",
     "vw_mqb": "opendbc (MIT): volkswagen_mqb_meb_checksum and test_checksums.py (real frames, "

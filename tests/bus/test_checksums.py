@@ -1,6 +1,8 @@
 """Every checksum scheme against test vectors from public sources, and a fuzz of the validator.
 
-Sources, per scheme (invehicle/bus/e2e.py SOURCES says the same):
+Sources, per scheme (invehicle/bus/e2e.py SOURCES says the same). Frames "quoted" below are
+a handful of frames copied from a real car's log, with the log's repository, path and commit;
+the log itself is not vendored where its licence does not allow it or gives none:
 
 * ``vw_mqb``: 368 frames received from real cars (23 messages, all 16 counter values each),
   opendbc's test_checksums.py (MIT), in tests/fixtures/opendbc/vw_mqb_vectors.json;
@@ -8,14 +10,28 @@ Sources, per scheme (invehicle/bus/e2e.py SOURCES says the same):
   rusefi/rusefi_documentation, OEM-Docs/VAG/2006-Passat-B6/
   passat-b6-stock-ecu-ecu-ptcan-fast-acceleration1.trc; the frames are quoted as test vectors,
   the log itself is not vendored: it carries no licence);
-* ``honda``: opendbc's LKAS_HUD vectors (standard and extended ID, counters 0..3);
+* ``honda``: opendbc's LKAS_HUD vectors (standard and extended ID, counters 0..3); every frame
+  of a real 2016 Civic Touring (tests/fixtures/civic2016, vendored, MIT: test_second_car.py);
+  frames of a real 2019 Civic Type R quoted from ElDominio/CANBUSlogs (GPL-3.0, not vendored:
+  copyleft), ``civic 19 type r/turnonanddrive.log`` at commit 59ccec8f;
 * ``toyota``: STEERING_LKA frames of the real RAV4 log (tests/fixtures/rav4);
 * ``j1850``: the check values in ../shared/reference/vehicle-bus.md (test_e2e_vectors.py);
 * ``hyundai_crc8``: the parameters opendbc publishes (CRC-8 poly 0x1D, init 0xFD, final XOR
-  0xDF), checked against crccheck's independent generic CRC;
-* ``subaru``, ``hyundai_nibble``, ``gm``: the formulas opendbc's car code and panda's safety
-  code publish, recomputed here independently (byte by byte) on frames encoded with the
-  makes' own opendbc DBCs.
+  0xDF), checked against crccheck's independent generic CRC, and YRS11/YRS12 (yaw-rate
+  sensor) frames of a real Hyundai Kona quoted from ElDominio/CANBUSlogs (GPL-3.0, not
+  vendored), ``kona/turnonlog.log`` at commit edcf61a1;
+* ``hyundai_nibble``: panda's rule, and TCS13 frames of a real 2019 Kona EV quoted from
+  projectgus/hyundai-kona-ev-can-logs (no licence, not vendored),
+  ``230112-7-2019-pcan-ccan-power-off-on-ready-off.csv`` at commit f1419073, channel 1
+  (C-CAN), and EMS16 frames of a real 2013 Kia quoted from rusefi/rusefi_documentation (no
+  licence, not vendored), ``OEM-Docs/Kia/2013-CAN-logs/idling.trc`` at commit 7a7d9a67. The
+  TCS13 frames showed that the sum stops at the checksum's byte (byte 7 left out, as panda
+  does); summing the whole payload fails on them;
+* ``subaru``, ``gm``: the formulas opendbc's car code and panda's safety code publish,
+  recomputed here independently (byte by byte) on frames encoded with the makes' own opendbc
+  DBCs. No real capture with a usable licence or matching layout was found: the Subaru logs
+  found were of pre-global cars (other IDs, another checksum), and the GM Camaro frames of
+  0x1E1 found carry zeros where the DBC puts the counter and checksum.
 """
 
 from __future__ import annotations
@@ -54,6 +70,32 @@ PASSAT_FRAMES = {
     0x050: (3, ["00F0A858", "00F0B848", "00F0C838", "00F0D828", "00F0E818", "00F0F808"]),
     0x0D0: (0, ["BFC0720D0000", "ABD0760D0000", "9FE0720D0000", "9AF0670D0000",
                 "53005E0D0000", "4B10560D0000", "62204F0D0000", "7430490D0000"]),
+}
+
+# Frames of real cars quoted from their logs (sources in the module docstring).
+# Hyundai Kona, ElDominio/CANBUSlogs kona/turnonlog.log: the first 8 of each (counter values
+# 14, 15, 0..5)
+KONA_YRS = {
+    ("YRS11", "CR_Yrs_Crc1", "CR_Yrs_MsgCnt1"): [
+        "C17F6C8000000E8E", "B97F718000000F0F", "B27F6E8000000013", "B17F6A800000015C",
+        "AD7F6880000002AD", "B17F6780000003CE", "BC7F6A80000004D3", "B27F6A80000005CF"],
+    ("YRS12", "CR_Yrs_Crc2", "CR_Yrs_MsgCnt2"): [
+        "4481005B20000D7D", "4481005C20000EAE", "4481005C20000FB3", "4481005C20000008",
+        "4481005C20000115", "4481005C20000232", "4481005B200003DB", "4481005C2000047C"],
+}
+# Hyundai Kona EV 2019, TCS13 on C-CAN: one frame per counter value 0..7
+KONA_EV_TCS13 = ["00000000FFDB918E", "00200000FFDB9F8E", "00400000FFDB9D8E", "00600000FFDB9B8E",
+                 "00800000FFDB998E", "00A00000FFDB978E", "00C00000FFDB958E", "00E00000FFDB938E"]
+# Kia 2013, EMS16 while idling: the first 8 frames of the trace (counters 1, 2, 3, 0, ...)
+KIA_EMS16 = ["051F003001A58718", "051E003001A58728", "051E003001A58737", "051E003001A58100",
+             "051E003001A5811F", "051E003001A5812E", "051E003001A57B34", "051C003001A57B09"]
+# Honda Civic Type R 2019 (the opendbc hatchback DBC's car): frames 200.. of two messages
+CIVIC_TYPE_R = {
+    "STEERING_SENSORS": ["07D500190707DD1D", "0860003D07086A0C", "0997000F07099F09",
+                         "081BFF1407080F31", "0736FEE507072A0F", "0714FEE407070817",
+                         "06FEFEEC0706F22F", "06DDFEEE0706D033"],
+    "POWERTRAIN_DATA": ["0002037130000031", "0003036C30000009", "000303693000001B",
+                        "000C035F3100003A", "000B033231002029", "000B03313100200C"],
 }
 
 
@@ -115,12 +157,13 @@ def test_honda_lkas_hud_standard_and_extended_ids(name, expected):
     assert got == expected
 
 
-def test_hyundai_crc8_against_an_independent_crc():
-    class HyundaiCrc8(Crc8Base):  # opendbc's parameters; crccheck's own table-free engine
-        _poly = 0x1D
-        _initvalue = 0xFD ^ 0xDF
-        _xor_output = 0xDF
+class HyundaiCrc8(Crc8Base):  # opendbc's parameters; crccheck's own table-free engine
+    _poly = 0x1D
+    _initvalue = 0xFD ^ 0xDF
+    _xor_output = 0xDF
 
+
+def test_hyundai_crc8_against_an_independent_crc():
     ctx = _context(OPENDBC / "hyundai_kia_generic.dbc", "LKAS11", "CF_Lkas_Chksum",
                    "CF_Lkas_MsgCount")
     assert ctx.checksum.byte == 6
@@ -134,8 +177,49 @@ def test_hyundai_crc8_against_an_independent_crc():
     assert SCHEMES["hyundai_crc8"].compute(fca, data) == HyundaiCrc8.calc(data[:7])
 
 
+@pytest.mark.parametrize("message, crc, counter", list(KONA_YRS), ids=lambda v: v)
+def test_hyundai_crc8_on_a_real_konas_yaw_rate_frames(message, crc, counter):
+    ctx = _context(OPENDBC / "hyundai_kia_generic.dbc", message, crc, counter)
+    assert ctx.checksum.byte == 7
+    frames = [bytes.fromhex(f) for f in KONA_YRS[(message, crc, counter)]]
+    assert len({ctx.counter.get(d) for d in frames}) == 8
+    for data in frames:
+        assert SCHEMES["hyundai_crc8"].compute(ctx, data) == data[7], data.hex()
+        assert HyundaiCrc8.calc(data[:7]) == data[7]
+
+
+def test_hyundai_nibble_on_real_tcs13_and_ems16_frames():
+    tcs = _context(OPENDBC / "hyundai_kia_generic.dbc", "TCS13", "CheckSum_TCS3",
+                   "AliveCounterTCS")
+    assert sorted(tcs.counter.get(bytes.fromhex(f)) for f in KONA_EV_TCS13) == list(range(8))
+    for text in KONA_EV_TCS13:
+        data = bytes.fromhex(text)
+        nibbles = [b >> 4 for b in data[:7]] + [b & 0xF for b in data[:6]]  # not byte 7
+        assert SCHEMES["hyundai_nibble"].compute(tcs, data) == data[6] & 0xF == \
+            -sum(nibbles) % 16, text
+        assert -(sum(nibbles) + (data[7] >> 4) + (data[7] & 0xF)) % 16 != data[6] & 0xF
+    ems = _context(OPENDBC / "hyundai_kia_generic.dbc", "EMS16", "Checksum", "AliveCounter")
+    assert {ems.counter.get(bytes.fromhex(f)) for f in KIA_EMS16} == {0, 1, 2, 3}
+    for text in KIA_EMS16:
+        data = bytes.fromhex(text)
+        nibbles = [b >> 4 for b in data] + [b & 0xF for b in data[:7]]
+        assert SCHEMES["hyundai_nibble"].compute(ems, data) == data[7] & 0xF == \
+            -sum(nibbles) % 16, text
+
+
+@pytest.mark.parametrize("name", sorted(CIVIC_TYPE_R))
+def test_honda_on_a_real_civic_type_r(name):
+    ctx = _context(OPENDBC / "honda_civic_hatchback_ex_2017_can_generated.dbc", name)
+    frames = [bytes.fromhex(f) for f in CIVIC_TYPE_R[name]]
+    assert len({ctx.counter.get(d) for d in frames}) == 4
+    for data in frames:
+        nibbles = sum(int(c, 16) for c in f"{ctx.frame_id:x}") + \
+            sum((b >> 4) + (b & 0xF) for b in data[:7]) + (data[7] >> 4)
+        assert SCHEMES["honda"].compute(ctx, data) == data[7] & 0xF == (8 - nibbles) & 0xF
+
+
 def test_hyundai_nibble_sum_as_pandas_safety_defines_it():
-    # TCS13-like layout: checksum in the low nibble of byte 6 (panda: 0x394 checks it so)
+    # EMS16-like layout: checksum in the low nibble of byte 7 (panda: 0x260 checks it so)
     from invehicle.bus.bitfield import BitField
 
     ctx = E2EContext(0x260, False, BitField("CHK", tuple((7, k) for k in range(4))))
