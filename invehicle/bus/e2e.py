@@ -15,6 +15,7 @@ named per scheme in :data:`SOURCES`:
 ``hyundai_crc8``          CRC-8 (poly 0x1D, register 0x22, final XOR 0xDF) over every other byte
 ``hyundai_nibble``        4 bits: -(sum of the nibbles up to the checksum's byte) mod 16
 ``subaru``                ID bytes + every other byte, & 0xFF
+``subaru_preglobal``      every other byte, & 0xFF (no ID bytes; pre-global Subarus)
 ``vw_pq``                 XOR of every other byte
 ``vw_mqb``                AUTOSAR E2E profile 2: CRC-8H2F (poly 0x2F) over every other
                           byte, then the message's data ID for the counter value
@@ -153,6 +154,10 @@ def _subaru(ctx: E2EContext, data: bytes) -> int:
     return (ctx.id_sum + sum(_other_bytes(ctx, data))) & 0xFF
 
 
+def _subaru_preglobal(ctx: E2EContext, data: bytes) -> int:
+    return (sum(data) - data[ctx.checksum.byte]) & 0xFF
+
+
 def _xor(ctx: E2EContext, data: bytes) -> int:
     out = 0
     for byte in _other_bytes(ctx, data):
@@ -185,6 +190,7 @@ SCHEMES: dict[str, Scheme] = {s.name: s for s in (
     Scheme("hyundai_crc8", _hyundai_crc8, 8, whole_byte=True),
     Scheme("hyundai_nibble", _hyundai_nibble, 4),
     Scheme("subaru", _subaru, 8, whole_byte=True),
+    Scheme("subaru_preglobal", _subaru_preglobal, 8, whole_byte=True),
     Scheme("vw_pq", _xor, 8, whole_byte=True),
     Scheme("vw_mqb", _vw_mqb, 8, whole_byte=True, needs_data_id=True),
     Scheme("gm", _gm, 0),
@@ -203,6 +209,10 @@ SOURCES: dict[str, str] = {
                       "(projectgus/hyundai-kona-ev-can-logs), EMS16 frames of a real 2013 Kia "
                       "(rusefi/rusefi_documentation)",
     "subaru": "opendbc (MIT): subaru_checksum",
+    "subaru_preglobal": "opendbc (MIT): subarucan.py subaru_preglobal_checksum (the sum of the "
+                        "bytes other than the checksum's, no ID); every Steering (0x002) frame "
+                        "of a real pre-global Subaru (tests/fixtures/subaru_motec, "
+                        "stevendaniluk/MotecLogGenerator, WTFPL)",
     "vw_pq": "opendbc (MIT): xor_checksum, used for vw_pq",
     "vw_mqb": "opendbc (MIT): volkswagen_mqb_meb_checksum and test_checksums.py (real frames, "
               "all 16 counter values per message)",

@@ -28,6 +28,11 @@ BY_PREFIX: dict[tuple[str, ...], tuple[str, str, str, str]] = {
     ("vw_mqb",): ("vw_mqb", "CHECKSUM", "COUNTER", "increment"),
     ("vw_pq",): ("vw_pq", "CHECKSUM", "COUNTER", "increment"),
     ("subaru_global_",): ("subaru", "CHECKSUM", "COUNTER", "increment"),
+    # opendbc's pre-global Subaru DBCs call it Checksum; opendbc's parser checks none of them
+    # (its car code computes the sum for the ES_ messages it sends), every Steering frame of
+    # a real pre-global car passes it (tests/fixtures/subaru_motec)
+    ("subaru_outback_2015", "subaru_outback_2019", "subaru_forester_2017",
+     "_subaru_preglobal"): ("subaru_preglobal", "Checksum", "COUNTER", "increment"),
     ("dbw",): ("j1850", "CRC", "RC", "changed"),  # this project's drive-by-wire kit
 }
 

@@ -27,11 +27,16 @@ the log itself is not vendored where its licence does not allow it or gives none
   licence, not vendored), ``OEM-Docs/Kia/2013-CAN-logs/idling.trc`` at commit 7a7d9a67. The
   TCS13 frames showed that the sum stops at the checksum's byte (byte 7 left out, as panda
   does); summing the whole payload fails on them;
+* ``subaru_preglobal``: opendbc's ``subaru_preglobal_checksum`` (the sum of the bytes other
+  than the checksum's, no ID), and Steering (0x002) frames of a real pre-global Subaru, from
+  tests/fixtures/subaru_motec (vendored, WTFPL: every one of its 9,028 Steering frames passes,
+  test_subaru_log.py), ``examples/can_sample.log`` of stevendaniluk/MotecLogGenerator at
+  commit 59537001; the global platform's ``subaru`` scheme fails them;
 * ``subaru``, ``gm``: the formulas opendbc's car code and panda's safety code publish,
   recomputed here independently (byte by byte) on frames encoded with the makes' own opendbc
   DBCs. No real capture with a usable licence or matching layout was found: the Subaru logs
-  found were of pre-global cars (other IDs, another checksum), and the GM Camaro frames of
-  0x1E1 found carry zeros where the DBC puts the counter and checksum.
+  found were of pre-global cars (other IDs, the ``subaru_preglobal`` checksum), and the GM
+  Camaro frames of 0x1E1 found carry zeros where the DBC puts the counter and checksum.
 """
 
 from __future__ import annotations
@@ -56,6 +61,7 @@ from invehicle.paths import project_root
 from .helpers import fuzz_settings
 
 OPENDBC = project_root() / "tests" / "fixtures" / "opendbc"
+SUBARU_MOTEC = project_root() / "tests" / "fixtures" / "subaru_motec"
 MQB_VECTORS = json.loads((OPENDBC / "vw_mqb_vectors.json").read_text())["vw_mqb"]
 
 # (frame ID, checksum byte, frames) of a real Passat B6 (see the module docstring)
@@ -97,6 +103,15 @@ CIVIC_TYPE_R = {
     "POWERTRAIN_DATA": ["0002037130000031", "0003036C30000009", "000303693000001B",
                         "000C035F3100003A", "000B033231002029", "000B03313100200C"],
 }
+
+# Pre-global Subaru, tests/fixtures/subaru_motec/can.log.gz: Steering (0x002), 8 consecutive
+# frames from line 7228 (turning at 455.6 deg, counters 4..7, 0..3) and from line 54868
+# (-0.5 deg at speed, counters 6, 7, 0..5)
+SUBARU_PREGLOBAL_STEERING = [
+    "11CC700956000000", "11CB700B57000000", "11CB700D59000000", "11CA700F5A000000",
+    "11C870014A000000", "11C670034A000000", "11C3700549000000", "11C1700749000000",
+    "FFFB700D77000000", "FFFB700F79000000", "FFFB70016B000000", "FFFB70036D000000",
+    "FFFB70056F000000", "FFFB700771000000", "FFFA700972000000", "FFFA700B74000000"]
 
 
 def _context(db_path, name: str, checksum: str = "CHECKSUM", counter: str | None = "COUNTER",
@@ -239,6 +254,17 @@ def test_subaru_sum_of_id_and_bytes():
         assert SCHEMES["subaru"].compute(ctx, data) == expected
 
 
+def test_subaru_preglobal_on_a_real_cars_steering_frames():
+    ctx = _context(SUBARU_MOTEC / "subaru_outback_2015_generated.dbc", "Steering", "Checksum")
+    assert ctx.checksum.byte == 4 and ctx.frame_id == 0x002
+    frames = [bytes.fromhex(f) for f in SUBARU_PREGLOBAL_STEERING]
+    assert {ctx.counter.get(d) for d in frames} == set(range(8))
+    for data in frames:
+        other = data[:4] + data[5:]
+        assert SCHEMES["subaru_preglobal"].compute(ctx, data) == data[4] == sum(other) % 256
+        assert SCHEMES["subaru"].compute(ctx, data) != data[4]  # the ID (2) is not summed
+
+
 @pytest.mark.parametrize("active, command, counter", [(1, 100, 1), (0, 0, 0), (1, -300, 3),
                                                       (1, 1023, 2), (1, -1024, 1)])
 def test_gm_steering_command_as_opendbc_packs_it(active, command, counter):
@@ -307,13 +333,15 @@ _CODECS = {}
 
 def _inspected(name: str) -> MessageCodec:
     if name not in _CODECS:
-        _CODECS[name] = inspect_dbc(OPENDBC / name).codec
+        path = OPENDBC / name if (OPENDBC / name).is_file() else SUBARU_MOTEC / name
+        _CODECS[name] = inspect_dbc(path).codec
     return _CODECS[name]
 
 
 @fuzz_settings(400)
 @given(dbc=st.sampled_from(["vw_mqb.dbc", "vw_pq.dbc", "subaru_global_2017_generated.dbc",
-                            "honda_civic_hatchback_ex_2017_can_generated.dbc"]),
+                            "honda_civic_hatchback_ex_2017_can_generated.dbc",
+                            "subaru_outback_2015_generated.dbc"]),
        pick=st.integers(0, 10_000), payload=st.binary(max_size=64), t=st.floats(),
        flip=st.integers(0, 63))
 def test_the_validator_never_raises_on_any_scheme(dbc, pick, payload, t, flip):

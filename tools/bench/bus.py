@@ -19,8 +19,13 @@ with E2E checks) against ``python -m cantools decode --single-line DBC < LOG`` (
 decoding, no checks), each a fresh process, the CPU time of the process (user + system, so a
 busy machine slows neither more than the other) and its wall time, median of the repeats.
 ``ratio_to_cantools`` is cantools' CPU time over ours: at least 1 means as fast or faster.
+The same end-to-end row is timed on more logs, each with its own DBC: by default the real
+Subaru's 82,558 frames (tests/fixtures/subaru_motec, opendbc's pre-global DBC); ``--e2e-log
+LOG DBC`` (repeatable) names others instead. They are in ``end_to_end_logs`` (a list, each
+with its ``log``); ``end_to_end`` stays the row of ``--log``.
 
-    .venv/bin/python tools/bench/bus.py [--log FILE] [--repeats N] [--json] [--out FILE]
+    .venv/bin/python tools/bench/bus.py [--log FILE] [--repeats N] [--e2e-log LOG DBC]...
+                                        [--json] [--out FILE]
 """
 
 from __future__ import annotations
@@ -48,6 +53,8 @@ from invehicle.vehicle.profile import load_profile
 from invehicle.vehicle.stream import StateStream
 
 BUS_LIMIT_FPS = 7407.0  # 1 Mbit/s, 135-bit worst-case stuffed 8-byte standard frames
+SUBARU = project_root() / "tests" / "fixtures" / "subaru_motec"
+E2E_LOGS = [(SUBARU / "can.log.gz", SUBARU / "subaru_outback_2015_generated.dbc")]
 
 
 def _default_log() -> Path:
@@ -122,7 +129,8 @@ def end_to_end(log: Path, dbc: Path, repeats: int) -> dict:
             rows[name] = {"frames": frames, "cpu_s": cpu, "wall_s": wall,
                           "fps_cpu": frames / cpu, "us_per_frame_cpu": 1e6 * cpu / frames}
     ours, theirs = rows["invehicle decode --dbc"], rows["python -m cantools decode"]
-    return {"dbc": str(dbc), "rows": rows, "ratio_to_cantools": theirs["cpu_s"] / ours["cpu_s"],
+    return {"log": str(log), "dbc": str(dbc), "rows": rows,
+            "ratio_to_cantools": theirs["cpu_s"] / ours["cpu_s"],
             "wall_ratio_to_cantools": theirs["wall_s"] / ours["wall_s"]}
 
 
@@ -173,18 +181,32 @@ def table(result: dict) -> str:
     lines.append(f"bus limit {BUS_LIMIT_FPS:,.0f} frames/s (1 Mbit/s, worst-case stuffing); "
                  f"decoded-only {result['us_per_frame_decoded']:.1f} us/frame = "
                  f"{result['ratio_to_bus_limit']:.1f}x the bus limit on one core")
-    e2e = result.get("end_to_end")
-    if e2e:
-        lines.append("")
-        lines.append(f"end to end, file in, text out ({Path(e2e['dbc']).name}; CPU time of the "
-                     f"process, median)")
-        lines.append(f"{'command':<36} {'frames':>8} {'CPU s':>8} {'us/frame':>9} {'wall s':>8}")
-        for name, row in e2e["rows"].items():
-            lines.append(f"{name:<36} {row['frames']:>8,} {row['cpu_s']:>8.2f} "
-                         f"{row['us_per_frame_cpu']:>9.1f} {row['wall_s']:>8.2f}")
-        lines.append(f"ratio to cantools: {e2e['ratio_to_cantools']:.2f}x (CPU), "
-                     f"{e2e['wall_ratio_to_cantools']:.2f}x (wall); at least 1 = as fast")
+    for e2e in [result.get("end_to_end"), *result.get("end_to_end_logs", [])]:
+        if e2e:
+            lines.extend(["", *_e2e_table(e2e)])
     return "\n".join(lines)
+
+
+def _e2e_table(e2e: dict) -> list[str]:
+    lines = [f"end to end, file in, text out ({_short(e2e.get('log'))}, {Path(e2e['dbc']).name}; "
+             f"CPU time of the process, median)",
+             f"{'command':<36} {'frames':>8} {'CPU s':>8} {'us/frame':>9} {'wall s':>8}"]
+    for name, row in e2e["rows"].items():
+        lines.append(f"{name:<36} {row['frames']:>8,} {row['cpu_s']:>8.2f} "
+                     f"{row['us_per_frame_cpu']:>9.1f} {row['wall_s']:>8.2f}")
+    lines.append(f"ratio to cantools: {e2e['ratio_to_cantools']:.2f}x (CPU), "
+                 f"{e2e['wall_ratio_to_cantools']:.2f}x (wall); at least 1 = as fast")
+    return lines
+
+
+def _short(log: str | None) -> str:
+    if log is None:
+        return "?"
+    path = Path(log)
+    try:
+        return str(path.resolve().relative_to(project_root()))
+    except ValueError:
+        return str(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -196,7 +218,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dbc", type=Path, default=None,
                         help="DBC of the end-to-end row (default: the profile's)")
     parser.add_argument("--no-end-to-end", action="store_true",
-                        help="skip the end-to-end row (two processes per repeat)")
+                        help="skip the end-to-end rows (two processes per repeat and log)")
+    parser.add_argument("--e2e-log", nargs=2, action="append", type=Path, metavar=("LOG", "DBC"),
+                        help="another log for the end-to-end row, with its DBC (repeatable; "
+                             "default: the real Subaru log of tests/fixtures/subaru_motec)")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     parser.add_argument("--out", type=Path, help="also write the JSON result here")
     args = parser.parse_args(argv)
@@ -205,10 +230,16 @@ def main(argv: list[str] | None = None) -> int:
     log = args.log or _default_log()
     if not log.is_file():
         parser.error(f"{log}: log file not found")
+    extra = [tuple(pair) for pair in args.e2e_log] if args.e2e_log else E2E_LOGS
+    for path in (p for pair in extra for p in pair):
+        if not path.is_file():
+            parser.error(f"{path}: file not found (--e2e-log LOG DBC)")
     result = measure(log, args.vehicle, args.channel, args.repeats)
     if not args.no_end_to_end:
         dbc = args.dbc or load_profile(args.vehicle).dbc_path
         result["end_to_end"] = end_to_end(log, dbc, args.repeats)
+        result["end_to_end_logs"] = [end_to_end(other, other_dbc, args.repeats)
+                                     for other, other_dbc in extra]
     print(table(result))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2) + "\n")
