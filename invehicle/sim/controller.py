@@ -24,6 +24,7 @@ from ..bus.txguard import TxGuard
 from ..errors import ConfigError
 from ..vehicle.profile import load_profile
 from .driver import pursuit_deg
+from .kit import COMMAND_TIMEOUT_S
 from .road import Road
 from .scene import build_road
 from .truth import TruthSubscriber
@@ -67,7 +68,10 @@ class Controller:
         self.road: Road | None = None
         self.lane = 0.0
         self._stop = False
-        self.counts = {"sent": 0, "send_errors": 0, "truth_records": 0}
+        # late_sends: gaps between two sends longer than the kit's timeout. The controller sends
+        # on its own clock whatever it hears, so such a gap means this process could not run
+        # (a starved machine): a timeout it causes is the machine's, not the steering's.
+        self.counts = {"sent": 0, "send_errors": 0, "truth_records": 0, "late_sends": 0}
         self.max_send_gap_s = 0.0
         self._last_send = 0.0
 
@@ -130,7 +134,10 @@ class Controller:
         now = time.time()
         msg = self.encoder.frame(self.command.message, signals, now)
         if self._last_send:
-            self.max_send_gap_s = max(self.max_send_gap_s, now - self._last_send)
+            gap = now - self._last_send
+            self.max_send_gap_s = max(self.max_send_gap_s, gap)
+            if gap > COMMAND_TIMEOUT_S:
+                self.counts["late_sends"] += 1
         self._last_send = now
         try:
             self.bus.send(msg)

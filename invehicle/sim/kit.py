@@ -41,10 +41,13 @@ class KitEvent:
     kind: str
 
 
+COMMAND_TIMEOUT_S = 0.1  # no valid SteerCmd for this long: the kit times out and disengages
+
+
 class Kit:
     """SteerCmd acceptance and the kit's engage state; times are Unix-epoch seconds."""
 
-    def __init__(self, codec: MessageCodec, timeout_s: float = 0.1) -> None:
+    def __init__(self, codec: MessageCodec, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self.codec = codec
         self.spec = codec.spec("SteerCmd")
         self.timeout_s = timeout_s

@@ -7,6 +7,7 @@ example and a ``@reproduce_failure`` blob on failure.
 
 from __future__ import annotations
 
+import gzip
 import os
 
 from hypothesis import HealthCheck, settings
@@ -31,3 +32,13 @@ def report(line: str) -> None:
     """Add ``line`` to the terminal summary of this pytest run (and print it for -s)."""
     REPORT.append(line)
     print(line)
+
+
+def candump_frames(path):
+    """The (time, channel, ID, payload) of a gzipped candump -L log, parsed by hand (no
+    python-can), as the independent side of a comparison with invehicle's reader."""
+    with gzip.open(path, "rt") as fh:
+        for line in fh:
+            stamp, channel, frame = line.split()
+            can_id, data = frame.split("#")
+            yield float(stamp[1:-1]), channel, int(can_id, 16), bytes.fromhex(data)

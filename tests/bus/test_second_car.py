@@ -22,6 +22,7 @@ from invehicle.bus.inspect import inspect_dbc
 from invehicle.bus.validate import DecodedFrame, FrameValidator, Rejection
 from invehicle.paths import project_root
 
+from .helpers import candump_frames
 from .test_cli import invehicle
 
 FIXTURE = project_root() / "tests" / "fixtures" / "civic2016"
@@ -30,15 +31,6 @@ DBC = FIXTURE / "honda_civic_touring_2016_can_generated.dbc"
 FRAMES, KNOWN, UNKNOWN = 8292, 7095, 1197
 UNDECODABLE = {"LKAS_HUD": 50, "RADAR_HUD": 50}  # overlapping signals: cantools cannot unpack
 ROUGH = "ROUGH_WHEEL_SPEED"  # its DBC checksum is not what the car sends (see the README)
-
-
-def _frames():
-    """The log's lines parsed by hand (no python-can)."""
-    with gzip.open(LOG, "rt") as fh:
-        for line in fh:
-            stamp, channel, frame = line.split()
-            can_id, data = frame.split("#")
-            yield float(stamp[1:-1]), channel, int(can_id, 16), bytes.fromhex(data)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +45,7 @@ def reference():
 def by_message(reference):
     """Every frame of every message the DBC knows: name -> [(t, channel, data)]."""
     out = defaultdict(list)
-    for t, channel, can_id, data in _frames():
+    for t, channel, can_id, data in candump_frames(LOG):
         try:
             message = reference.get_message_by_frame_id(can_id)
         except KeyError:
@@ -72,7 +64,7 @@ def decoded(tmp_path_factory):
 
 
 def test_the_log_is_what_its_readme_says(by_message):
-    frames = list(_frames())
+    frames = list(candump_frames(LOG))
     assert len(frames) == FRAMES
     assert {channel for _, channel, _, _ in frames} == {"can0"}
     assert sum(len(v) for v in by_message.values()) == KNOWN and len(by_message) == 33
@@ -84,7 +76,7 @@ def test_the_log_is_what_its_readme_says(by_message):
 def test_decode_dbc_equals_cantools_value_for_value(decoded, reference, by_message):
     records, stats, stderr = decoded
     expected, undecodable = [], Counter()
-    for t, channel, can_id, data in _frames():
+    for t, channel, can_id, data in candump_frames(LOG):
         try:
             message = reference.get_message_by_frame_id(can_id)
         except KeyError:

@@ -9,7 +9,6 @@ here. The fixture's README says what the log holds.
 
 from __future__ import annotations
 
-import gzip
 import json
 from collections import Counter, defaultdict
 from itertools import pairwise
@@ -22,6 +21,7 @@ from invehicle.bus.inspect import inspect_dbc
 from invehicle.bus.validate import DecodedFrame, FrameValidator, Rejection
 from invehicle.paths import project_root
 
+from .helpers import candump_frames
 from .test_cli import invehicle
 
 FIXTURE = project_root() / "tests" / "fixtures" / "subaru_motec"
@@ -45,18 +45,9 @@ SHORT = {"Brake_Pedal": 4514, "Brake_Type": 4515}  # opendbc's DBC says 8 bytes:
 COUNTED = ("Steering", "Throttle", "Stalk", "BSD_RCTA", "Dashlights")  # COUNTER, checked
 
 
-def _frames():
-    """The log's lines parsed by hand (no python-can)."""
-    with gzip.open(LOG, "rt") as fh:
-        for line in fh:
-            stamp, channel, frame = line.split()
-            can_id, data = frame.split("#")
-            yield float(stamp[1:-1]), channel, int(can_id, 16), bytes.fromhex(data)
-
-
 @pytest.fixture(scope="module")
 def frames():
-    return list(_frames())
+    return list(candump_frames(LOG))
 
 
 @pytest.fixture(scope="module")

@@ -12,8 +12,13 @@ Three cases, decided once per session:
 * neither: the tests skip with a one-line reason.
 
 ``INVEHICLE_VCAN_VM=off`` forces the skip. Inside the VM the runner sets ``VCANVM_GUEST=1``.
-Knobs: ``INVEHICLE_VCAN_VM_TIMEOUT`` (s, default 1800) bounds the whole VM group: past it the VM
-is killed and every test without a result fails saying so; ``INVEHICLE_VCAN_TEST_TIMEOUT``
+The VM starts in the background as soon as collection has picked the group, so its minutes of
+emulated CPU overlap the host's own tests (``INVEHICLE_VCAN_VM_BACKGROUND=0`` starts it only when
+the first vcan test is reached, after the host's tests, as before). The VM runs at the lowest
+CPU priority (``nice`` 19, ``INVEHICLE_VCAN_VM_NICE``), so it takes only what the host's own
+tests leave idle. A session that ends early
+(``-x``, Ctrl-C) stops the VM. Knobs: ``INVEHICLE_VCAN_VM_TIMEOUT`` (s, default 1800) bounds the
+whole VM group: past it the VM is killed and every test without a result fails saying so; ``INVEHICLE_VCAN_TEST_TIMEOUT``
 (s, default 600) is the per-test timeout inside the guest; ``INVEHICLE_VCAN_IFACE`` names
 another interface than vcan0.
 
@@ -31,6 +36,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -52,6 +58,10 @@ SESSION_ENV = "INVEHICLE_VCAN_SESSION"
 VM_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_VM_TIMEOUT", "1800"))
 TEST_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_TEST_TIMEOUT", "600"))
 IN_GUEST = os.environ.get("VCANVM_GUEST") == "1"
+# Why in the background by default: the group is 5-13 min of emulated CPU that waits on nothing
+# the host's tests do, and run after them it made the suite 17-28 min on the 2-core machine.
+BACKGROUND = os.environ.get("INVEHICLE_VCAN_VM_BACKGROUND", "1") != "0"
+VM_NICE = int(os.environ.get("INVEHICLE_VCAN_VM_NICE", "19"))  # the VM's CPU priority (nice)
 _KEEP_FAILED = 3  # failed session folders kept for inspection; older ones are pruned
 
 
@@ -109,18 +119,55 @@ class VmGroup:
         self.timeline = ""
         self.failure = ""
         self.log = SESSION / "guest.log"
+        self.proc: subprocess.Popen | None = None
+        self.thread: threading.Thread | None = None
+        self.waited = 0.0  # how long the first vcan test waited for the group to finish
+        self.cancelled = threading.Event()
+
+    def start(self, background: bool) -> None:
+        """Run the group in a thread now (``background``), or say so and run it when asked."""
+        tr = self.config.pluginmanager.get_plugin("terminalreporter")
+        if tr is not None:
+            when = "in the background, beside the host's tests" if background else "now"
+            tr.write_line(f"vcan: no {IFACE} here; running {len(self.nodeids)} test(s) in one "
+                          f"vcan VM {when} (timeout {VM_TIMEOUT_S} s)")
+        self.thread = threading.Thread(target=self._run, name="vcan-vm", daemon=True)
+        if background:
+            self.thread.start()
 
     def reports_for(self, item: pytest.Item) -> list[TestReport]:
-        if self.reports is None:
-            self._run()
+        assert self.thread is not None
+        if self.thread.ident is None:
+            self.thread.start()  # not in the background: run it here, now
+        if self.thread.is_alive():
+            start = time.monotonic()
+            self.thread.join()
+            self.waited = time.monotonic() - start
+        self.thread.join()  # finished: returns at once, and makes its writes visible here
         assert self.reports is not None
         return _complete(item, self.reports.get(item.nodeid, []), self.failure)
 
+    def stop(self) -> None:
+        """The session ends before the group was asked for: stop the VM and the thread."""
+        self.cancelled.set()
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()  # the runner's trap kills its QEMU
+            try:
+                self.proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        if self.thread is not None and self.thread.ident is not None:
+            self.thread.join(timeout=60)
+
     def _run(self) -> None:
-        tr = self.config.pluginmanager.get_plugin("terminalreporter")
-        if tr is not None:
-            tr.write_line(f"\nvcan: no {IFACE} here; running {len(self.nodeids)} test(s) in "
-                          f"one vcan VM (timeout {VM_TIMEOUT_S} s) ...")
+        try:
+            self._run_vm()
+        except Exception as exc:  # the thread must leave a verdict for every vcan test
+            self.rc = self.rc if self.rc is not None else 125
+            self.reports = self.reports if self.reports is not None else {}
+            self.failure = f"the vcan VM group could not run: {type(exc).__name__}: {exc}"
+
+    def _run_vm(self) -> None:
         SESSION.mkdir(parents=True, exist_ok=True)
         start = time.monotonic()
         self._build_assets()
@@ -139,16 +186,26 @@ class VmGroup:
                DEADLINE_ENV: str(time.time() + VM_TIMEOUT_S),
                "PYTHONDONTWRITEBYTECODE": "1"}
         # plugins the group does not use cost seconds each at the guest's emulated speed
-        cmd = [str(_runner()), sys.executable, "-m", "pytest", "-q", "-rN",
+        # niced: the group's timing checks are bounded by what the guest itself measured, so
+        # it can live on the CPU the host's tests leave idle; the host's full-load tests lost
+        # 9% of their datagrams when the VM competed with them as an equal
+        cmd = ["nice", "-n", str(VM_NICE), str(_runner()), sys.executable, "-m", "pytest",
+               "-q", "-rN",
                "-p", "no:cacheprovider", "-p", "no:hypothesispytest", "-p", "no:pytest_cov",
                f"--timeout={TEST_TIMEOUT_S}", f"--basetemp={SESSION / 'guest-tmp'}",
                *self.nodeids]
         (SESSION / "timeline.jsonl").unlink(missing_ok=True)
         self.launched = time.time()
         start = time.monotonic()
+        if self.cancelled.is_set():
+            self.reports, self.rc, self.failure = {}, 130, "the session ended before the group ran"
+            return
         with open(self.log, "w") as out:
             proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=out,
                                     stderr=subprocess.STDOUT)
+            self.proc = proc
+            if self.cancelled.is_set():  # stop() ran between the check above and the start
+                proc.terminate()
             try:
                 # the runner kills the VM at VCANVM_TIMEOUT; this is the backstop for the runner
                 self.rc = proc.wait(timeout=VM_TIMEOUT_S + 60)
@@ -271,6 +328,7 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.skip(reason=reason))
     elif MODE == "vm":
         _GROUP = VmGroup(config, mine)
+        _GROUP.start(background=BACKGROUND and not config.option.collectonly)
         if config.pluginmanager.hasplugin("timeout"):
             # The whole group runs inside the first item's protocol: give it the group's
             # bound (plus the backstop), not the per-test timeout of this host session.
@@ -316,6 +374,8 @@ def pytest_sessionfinish(session):
     if IN_GUEST:
         _mark("finished")
         return
+    if _GROUP is not None and _GROUP.reports is None:
+        _GROUP.stop()  # -x, Ctrl-C or a deselecting plugin: the group's tests were never reached
     if not SESSION.exists():
         return
     keep = (_GROUP is not None and not _GROUP.all_passed) or (
@@ -333,7 +393,8 @@ def pytest_terminal_summary(terminalreporter):
         terminalreporter.write_line(
             f"vcan: {n} test(s) ran inside one vcan VM in {_GROUP.seconds:.0f} s ({phases}); "
             f"inputs built on the host in {_GROUP.build_s:.0f} s before; real SocketCAN {IFACE}, "
-            f"guest CPU emulated")
+            f"guest CPU emulated; {'in the background, ' if BACKGROUND else ''}the host waited "
+            f"{_GROUP.waited:.0f} s for it")
         if not _GROUP.all_passed:
             terminalreporter.write_line(f"vcan: guest output and files kept in {SESSION}")
     elif _DIRECT["selected"]:
