@@ -128,10 +128,21 @@ def _decode_frames(args, stream, out) -> None:
 
 def _frame_writer(fmt: str, out, codec):
     if fmt == "jsonl":
+        # The same record json.dumps would write for the whole dict, built from parts: only the
+        # signals need the encoder per frame; the names repeat and are encoded once each. This
+        # was a fifth of decode's time on an 82,558-frame log.
+        names: dict[str, str] = {}
+
+        def name(text: str) -> str:
+            got = names.get(text)
+            if got is None:
+                got = names[text] = json.dumps(text)
+            return got
+
         def write(t, channel, frame_id, message, signals, verdict):
-            out.write(json.dumps({"t": t, "channel": channel, "id": f"0x{frame_id:X}",
-                                  "message": message, "signals": signals,
-                                  "verdict": verdict}) + "\n")
+            out.write(f'{{"t": {json.dumps(t)}, "channel": {name(channel)}, '
+                      f'"id": "0x{frame_id:X}", "message": {name(message)}, '
+                      f'"signals": {json.dumps(signals)}, "verdict": {name(verdict)}}}\n')
         return write
     writer = csv.writer(out)
     writer.writerow(["t", "channel", "id", "message", "signal", "value", "unit", "verdict"])
