@@ -40,6 +40,9 @@ class GroundPainter:
         self.mask = np.empty((self.rows, cam.width), np.uint8)
         self._tiles = self._texture(np.random.default_rng([scene.seed, 41]))
         self._bands = self._lod_bands()
+        self._wrapped = [_wrapped_tile(self._tiles[lv], fwd, left)
+                         for _, _, lv, fwd, left in self._bands]
+        self._half = np.empty((self._bands[-1][1], self._bands[0][3].shape[1]), np.uint8)
         self._row_dist = cam.row_distance()
         self._haze_key: tuple | None = None
         self._atten = self._haze_img = None
@@ -51,7 +54,18 @@ class GroundPainter:
         order = ["verge_r", "verge_l", "paved", "lanes"]
         order += [k for k in self._edge_table if k.startswith("track")]
         self._strip_order = order + ["edge_r", "edge_l", "yellow_r", "yellow_l"]
+        # per strip in drawing order: its two boundaries' columns and the line type
+        column = {d: j for j, d in enumerate(self._edge_offset_list)}
+        self._strip_plan = [
+            (column[float(self._edge_table[n][0])], column[float(self._edge_table[n][1])],
+             cv2.LINE_AA if n.startswith(("edge", "yellow")) else cv2.LINE_8)
+            for n in self._strip_order]
         self._colour_light: Light | None = None  # strip colours of this light
+        lay, look = scene.layout, scene.look
+        # the dashed lines' offsets and the worn white of the markings are fixed per scene
+        self._dash_lines = np.array([-k * lay.lane_width_m for k in range(1, lay.lanes_ours)]
+                                    + [k * lay.lane_width_m for k in range(1, lay.lanes_oncoming)])
+        self._white = np.array(look.white) * (1 - look.wear) + np.array(look.asphalt) * look.wear
         self._strip_colours: list[tuple] = []
 
     # --- static preparation ---------------------------------------------------------------
@@ -107,8 +121,7 @@ class GroundPainter:
         strips = self._project_strips(pose, s_cam, edges)
         if strips is not None:
             self._fill_strips(img, strips, edges, level, light)
-        self._fill_patches(img, pose, s_cam, level, light)
-        self._fill_dashes(img, pose, s_cam, level, light)
+        self._fill_marks(img, pose, s_cam, level, light)
         self._light_mask(pose, light, shadows, headlights)
         self._modulate(ground, pose, light)
 
@@ -136,7 +149,8 @@ class GroundPainter:
 
     def _project_strips(self, pose: CameraPose, s_cam: float,
                         edges: dict[str, tuple[float, float]]):
-        """Every strip boundary as a projected polyline, clipped at the near plane."""
+        """Every strip boundary as a projected polyline, clipped at the near plane: (points
+        (stations, boundaries, 2), first station per boundary, whether it is drawn, end)."""
         offsets = self._edge_offsets
         s = s_cam + self.offsets
         x, y, h = self.scene.geometry.sample(s)
@@ -160,21 +174,19 @@ class GroundPainter:
             zc[a, cols] = NEAR_GROUND_M
         u, v = self.cam.to_pixels(xc[:end], yc[:end], zc[:end])
         pts = self.cam.fixed_grid(u, v)
-        first = np.maximum(k0 - 1, 0).tolist()
-        return {d: pts[first[j]:end, j] for j, (d, k) in
-                enumerate(zip(self._edge_offset_list, k0.tolist(), strict=True)) if k < end}
+        # boundary j's polyline is pts[first[j]:end, j], where it reaches the near plane
+        # before ``end`` (else it is not drawn)
+        return pts, np.maximum(k0 - 1, 0).tolist(), (k0 < end).tolist(), end
 
     def _fill_strips(self, img, lines, edges, level: float, light: Light) -> None:
-        if self._colour_light != light:
+        if self._colour_light is not light and self._colour_light != light:
             self._strip_colours = self._colours(edges, level, light)
             self._colour_light = light
-        for name, colour in zip(self._strip_order, self._strip_colours, strict=True):
-            a, b = edges[name]
-            la, lb = lines.get(float(a)), lines.get(float(b))
-            if la is None or lb is None:
+        pts, first, seen, end = lines
+        for (a, b, aa), colour in zip(self._strip_plan, self._strip_colours, strict=True):
+            if not (seen[a] and seen[b]):
                 continue
-            poly = np.concatenate([la, lb[::-1]])
-            aa = cv2.LINE_AA if name.startswith(("edge", "yellow")) else cv2.LINE_8
+            poly = np.concatenate([pts[first[a]:end, a], pts[first[b]:end, b][::-1]])
             cv2.fillPoly(img, [poly], colour, aa, PinholeCamera.SHIFT)
 
     def _colours(self, edges, level: float, light: Light) -> list[tuple]:
@@ -202,40 +214,51 @@ class GroundPainter:
         u, v = self.cam.to_pixels(xc[keep], yc[keep], zc[keep])
         return list(self.cam.fixed_grid(u, v)), keep
 
-    def _fill_dashes(self, img, pose: CameraPose, s_cam: float, level: float,
-                     light: Light) -> None:
-        lay, look = self.scene.layout, self.scene.look
-        lines = [-k * lay.lane_width_m for k in range(1, lay.lanes_ours)]
-        lines += [k * lay.lane_width_m for k in range(1, lay.lanes_oncoming)]
-        if not lines:
+    def _fill_marks(self, img, pose: CameraPose, s_cam: float, level: float,
+                    light: Light) -> None:
+        """Asphalt patches, then the dashed lane lines over them; the quads of both are
+        projected in one :meth:`_quads` call (the same numbers as one call each)."""
+        patches, dashes = self._patch_quads(s_cam), self._dash_quads(s_cam)
+        parts = [q for q in (patches, dashes) if q is not None]
+        if not parts:
             return
+        quads, keep = self._quads(pose, *(np.concatenate([q[k] for q in parts])
+                                          for k in range(4)))
+        n_patch = 0 if patches is None else len(patches[0])
+        kept_patch = int(np.count_nonzero(keep[:n_patch]))
+        if patches is not None:
+            base = np.array(self.scene.look.asphalt, dtype=np.float64)
+            for quad, t in zip(quads[:kept_patch], patches[4][keep[:n_patch]], strict=True):
+                cv2.fillConvexPoly(img, quad, lit(base * (1 + t), level, light), cv2.LINE_8,
+                                   PinholeCamera.SHIFT)
+        if dashes is not None and len(quads) > kept_patch:
+            cv2.fillPoly(img, quads[kept_patch:], lit(self._white, level, light), cv2.LINE_AA,
+                         PinholeCamera.SHIFT)
+
+    def _dash_quads(self, s_cam: float):
+        """(s0, s1, d0, d1) of the lane-line dashes ahead, or None (a road of two lanes)."""
+        look, lines = self.scene.look, self._dash_lines
+        if not len(lines):
+            return None
         period = look.dash_m + look.gap_m
         first = math.floor((s_cam - 2.0) / period) * period
         starts = np.arange(first, s_cam + 130.0, period)
         s0 = np.tile(starts, len(lines))
-        d = np.repeat(np.array(lines), len(starts))
+        d = np.repeat(lines, len(starts))
         s1 = s0 + look.dash_m
         s0 = np.maximum(s0, s_cam + 1.5)  # cut at the near plane instead of dropping
-        quads, _ = self._quads(pose, s0, np.maximum(s1, s0 + 0.01), d - 0.075, d + 0.075)
-        white = np.array(look.white) * (1 - look.wear) + np.array(look.asphalt) * look.wear
-        if quads:
-            cv2.fillPoly(img, quads, lit(white, level, light), cv2.LINE_AA, PinholeCamera.SHIFT)
+        return s0, np.maximum(s1, s0 + 0.01), d - 0.075, d + 0.075
 
-    def _fill_patches(self, img, pose: CameraPose, s_cam: float, level: float,
-                      light: Light) -> None:
+    def _patch_quads(self, s_cam: float):
+        """(s0, s1, d0, d1, tone) of the asphalt patches near the camera, or None."""
         p = self.scene.patches
         win = p.window(s_cam - 30.0, s_cam + 90.0)
         if win.start == win.stop:
-            return
+            return None
         s0, d, length, width, tone = (p[k][win] for k in ("s", "d", "length", "width", "tone"))
         s1 = s0 + length
         s0 = np.maximum(s0, s_cam + 1.5)
-        quads, keep = self._quads(pose, s0, np.maximum(s1, s0 + 0.01), d - width / 2,
-                                  d + width / 2)
-        base = np.array(self.scene.look.asphalt, dtype=np.float64)
-        for quad, t in zip(quads, tone[keep], strict=True):
-            cv2.fillConvexPoly(img, quad, lit(base * (1 + t), level, light), cv2.LINE_8,
-                               PinholeCamera.SHIFT)
+        return s0, np.maximum(s1, s0 + 0.01), d - width / 2, d + width / 2, tone
 
     def _light_mask(self, pose: CameraPose, light: Light,
                     by_level: dict[int, list[np.ndarray]], headlights: float) -> None:
@@ -275,10 +298,9 @@ class GroundPainter:
         cv2.add(ground, haze, dst=ground)
 
     def _surface(self, pose: CameraPose) -> np.ndarray:
-        half = self._bands[-1][1], self._bands[0][3].shape[1]
-        out = np.empty(half, np.uint8)
+        out = self._half
         c, s = pose.cos, pose.sin
-        for r0, r1, level, fwd, left in self._bands:
+        for (r0, r1, level, fwd, left), tile in zip(self._bands, self._wrapped, strict=True):
             size = _TILE >> level
             res = _TEXEL_M * (1 << level)
             ox = (pose.x / res) % size
@@ -287,7 +309,10 @@ class GroundPainter:
             mv = cv2.addWeighted(fwd, s, left, c, oy)
             # far bands sample blurred mip levels: nearest is as good there and cheaper
             interp = cv2.INTER_LINEAR if level < 2 else cv2.INTER_NEAREST
-            out[r0:r1] = cv2.remap(self._tiles[level], mu, mv, interp, borderMode=cv2.BORDER_WRAP)
+            band = out[r0:r1]
+            drawn = cv2.remap(tile, mu, mv, interp, dst=band, borderMode=cv2.BORDER_WRAP)
+            if drawn is not band:  # an OpenCV that would not write into the buffer
+                band[...] = drawn
         return cv2.resize(out, (self.cam.width, self.rows), interpolation=cv2.INTER_LINEAR)
 
     def _haze(self, light: Light) -> tuple[np.ndarray, np.ndarray]:
@@ -295,10 +320,28 @@ class GroundPainter:
             reach = light.haze_reach_m
             f = 1.0 - np.exp(-self._row_dist / reach)
             f = np.maximum(f, np.clip((self._row_dist - 250.0) / 300.0, 0.0, 1.0))  # far end
-            atten = np.repeat(((1.0 - f) * 255.0)[:, None], self.cam.width, axis=1)
-            self._atten = atten.astype(np.uint8)
-            colour = light.haze_colour
-            haze = f[:, None, None] * colour[None, None, :]
-            self._haze_img = np.repeat(haze, self.cam.width, axis=1).clip(0, 255).astype(np.uint8)
+            # one row value per image row: rounded to uint8 first, then repeated across
+            # (the element-wise clip and cast commute with the repeat: the same images)
+            width = self.cam.width
+            self._atten = np.repeat(((1.0 - f) * 255.0).astype(np.uint8)[:, None], width, axis=1)
+            haze = (f[:, None, None] * light.haze_colour[None, None, :]).clip(0, 255)
+            self._haze_img = np.repeat(haze.astype(np.uint8), width, axis=1)
             self._haze_key = light.key
         return self._atten, self._haze_img
+
+
+def _wrapped_tile(tile: np.ndarray, fwd: np.ndarray, left: np.ndarray,
+                  limit: int = 2048) -> np.ndarray:
+    """``tile`` repeated so that a band's texture coordinates (an offset below one tile plus
+    at most the band's ground radius) fall inside it.
+
+    ``cv2.remap`` takes a slow per-pixel path for every sample outside its source, and with
+    one tile nearly every sample is; inside the repeated tile it takes the fast path. The
+    repeat is periodic with the tile and BORDER_WRAP still handles what lies beyond (negative
+    coordinates, the far bands capped at ``limit`` pixels), so every sample reads the same
+    texels with the same weights: the result is byte-identical, about twice as fast.
+    """
+    size = tile.shape[0]
+    radius = float(np.sqrt(fwd.astype(np.float64) ** 2 + left.astype(np.float64) ** 2).max())
+    reps = max(1, min(math.ceil((radius + 2.0) / size) + 1, limit // size))
+    return np.ascontiguousarray(np.tile(tile, (reps, reps)))

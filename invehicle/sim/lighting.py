@@ -112,7 +112,11 @@ def lit_many(base: np.ndarray, level, light: Light, haze: np.ndarray) -> list[tu
     level = np.asarray(level, dtype=np.float64).reshape(-1, 1)
     haze = np.asarray(haze, dtype=np.float64).reshape(-1, 1)
     c = base * level * light.tint[None, :] * (1.0 - haze) + light.haze_colour[None, :] * haze
-    return [tuple(row) for row in np.clip(c, 0.0, 255.0).tolist()]
+    # np.clip's dispatch costs more than the arithmetic on a frame's few colours; for finite
+    # values np.maximum/np.minimum clamp identically, and in place
+    np.maximum(c, 0.0, out=c)
+    np.minimum(c, 255.0, out=c)
+    return list(map(tuple, c.tolist()))
 
 
 def _keyframe(rng: np.random.Generator, kind: str, azimuth: float) -> dict[str, float]:

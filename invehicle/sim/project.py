@@ -77,24 +77,64 @@ class PinholeCamera:
 
     def to_camera(self, pose: CameraPose, x: np.ndarray, y: np.ndarray,
                   z: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """World points -> camera coordinates (x right, y down, z forward), metres."""
+        """World points -> camera coordinates (x right, y down, z forward), metres.
+
+        ahead = dx cos + dy sin, right = dx sin - dy cos (-left, exactly: negation is exact),
+        zc = down sp + ahead cp, yc = down cp - ahead sp. Written with in-place operations
+        where the shapes allow: the same IEEE operations per element (sums commuted), without
+        the temporaries; this runs a few dozen times per frame, mostly on small arrays, where
+        each allocation shows.
+        """
         dx, dy = x - pose.x, y - pose.y
-        ahead = dx * pose.cos + dy * pose.sin
-        # x right = -left = -(-dx sin + dy cos) = dx sin - dy cos, exactly (negation is exact)
-        right = dx * pose.sin - dy * pose.cos
-        down = self.h - z
-        zc = down * self.sp + ahead * self.cp
-        yc = down * self.cp - ahead * self.sp
+        if type(dx) is not np.ndarray or type(dy) is not np.ndarray or dx.shape != dy.shape:
+            right, ahead = dx * pose.sin - dy * pose.cos, dx * pose.cos + dy * pose.sin
+        else:
+            ahead = dx * pose.cos
+            t = dy * pose.sin
+            ahead += t
+            right = dx * pose.sin
+            np.multiply(dy, pose.cos, out=t)
+            right -= t
+        zc, yc = self.lift(ahead, self.h - z)
         return right, yc, zc
+
+    def lift(self, ahead: np.ndarray, down) -> tuple[np.ndarray, np.ndarray]:
+        """Camera z and y of points ``ahead`` of the lens (m, level) and ``down`` below it:
+        :meth:`to_camera` for points whose ``ahead`` is known already (columns of points at
+        several heights over one ground point share it)."""
+        if type(ahead) is not np.ndarray or (type(down) is np.ndarray
+                                             and down.shape != ahead.shape):
+            return down * self.sp + ahead * self.cp, down * self.cp - ahead * self.sp
+        zc = ahead * self.cp
+        zc += down * self.sp
+        yc = ahead * self.sp
+        np.subtract(down * self.cp, yc, out=yc)
+        return zc, yc
 
     def to_pixels(self, xc: np.ndarray, yc: np.ndarray,
                   zc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Camera coordinates (z > 0) -> float pixel coordinates, clamped far outside."""
-        inv = 1.0 / np.maximum(zc, NEAR_M * 0.5)
-        # np.minimum/np.maximum rather than np.clip: several times less overhead on the small
-        # arrays this is mostly called with
-        u = np.minimum(np.maximum(self.cx + self.fx * xc * inv, -_LIMIT), _LIMIT)
-        v = np.minimum(np.maximum(self.cy + self.fy * yc * inv, -_LIMIT), _LIMIT)
+        """Camera coordinates (z > 0) -> float pixel coordinates, clamped far outside.
+
+        u = cx + (fx xc) / max(zc, near/2), clamped to +-_LIMIT with np.minimum/np.maximum
+        rather than np.clip (several times less overhead on small arrays); in place where the
+        shapes allow, as in :meth:`to_camera`.
+        """
+        inv = np.maximum(zc, NEAR_M * 0.5)
+        np.divide(1.0, inv, out=inv)
+        if type(xc) is not np.ndarray or xc.shape != inv.shape or yc.shape != inv.shape:
+            u = np.minimum(np.maximum(self.cx + self.fx * xc * inv, -_LIMIT), _LIMIT)
+            v = np.minimum(np.maximum(self.cy + self.fy * yc * inv, -_LIMIT), _LIMIT)
+            return u, v
+        u = self.fx * xc
+        u *= inv
+        u += self.cx
+        np.maximum(u, -_LIMIT, out=u)
+        np.minimum(u, _LIMIT, out=u)
+        v = self.fy * yc
+        v *= inv
+        v += self.cy
+        np.maximum(v, -_LIMIT, out=v)
+        np.minimum(v, _LIMIT, out=v)
         return u, v
 
     def fixed(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -129,8 +169,11 @@ class PinholeCamera:
         fixed-point v (drawing into a band of the image).
         """
         xc, yc, zc = self.to_camera(pose, x, y, z)
-        zc = np.broadcast_to(zc, xc.shape)
+        if zc.shape != xc.shape:  # z varies less than x, y (rare: zc is mostly full-sized)
+            zc = np.broadcast_to(zc, xc.shape)
         front = zc.min(axis=1) >= NEAR_M
+        if front.all():  # the common case: no clipping, input order
+            return self._fixed_rows(xc, yc, zc, shift_v)
         if ordered:
             return self._polygons_ordered(xc, yc, zc, front, shift_v)
         out: list[np.ndarray] = []
@@ -141,6 +184,55 @@ class PinholeCamera:
             if poly is not None:
                 out.append(poly)
         return out
+
+    def ground_polygon_sets(self, pose: CameraPose,
+                            sets: list[tuple[np.ndarray, np.ndarray, bool]],
+                            shift_v: int = 0) -> list[list[np.ndarray]]:
+        """:meth:`polygons` (z = 0) of several sets of ground polygons, ``(x, y, ordered)``
+        with (n, k) corners each (k may differ between sets), projected in one step.
+
+        Every vertex goes through the same element-wise arithmetic as in one call per set, and
+        each set's list comes out as that call's (front polygons, then the clipped ones, or in
+        input order when ``ordered``); only the per-call overhead, which dominates on a frame's
+        few dozen shadows, is shared.
+        """
+        sizes = [x.size for x, _, _ in sets]
+        xs = np.concatenate([x.reshape(-1) for x, _, _ in sets])
+        ys = np.concatenate([y.reshape(-1) for _, y, _ in sets])
+        xc, yc, zc = self.to_camera(pose, xs, ys, 0.0)
+        u, v = self.to_pixels(xc, yc, zc)
+        pts = self.fixed_grid(u, v, shift_v)
+        out, at = [], 0
+        for (x, _, ordered), size in zip(sets, sizes, strict=True):
+            shape = x.shape
+            part = slice(at, at + size)
+            at += size
+            z_set = zc[part].reshape(shape)
+            front = z_set.min(axis=1) >= NEAR_M
+            rows = pts[part].reshape(shape + (2,))
+            if front.all():
+                out.append(list(rows))
+                continue
+            out.append(self._mixed_rows(rows, front, xc[part].reshape(shape),
+                                        yc[part].reshape(shape), z_set, ordered, shift_v))
+        return out
+
+    def _mixed_rows(self, rows: np.ndarray, front: np.ndarray, xc, yc, zc, ordered: bool,
+                    shift_v: int) -> list[np.ndarray]:
+        """A set's polygons when some cross or lie behind the near plane (see
+        :meth:`polygons` for the order)."""
+        reach = (zc.max(axis=1) >= NEAR_M).tolist()
+        front_l = front.tolist()
+        kept: list[np.ndarray] = []
+        clipped: list[np.ndarray] = []
+        for i, ok in enumerate(front_l):
+            if ok:
+                kept.append(rows[i])
+            elif reach[i]:
+                poly = self._clipped(xc[i], yc[i], zc[i], shift_v)
+                if poly is not None:
+                    (kept if ordered else clipped).append(poly)
+        return kept + clipped
 
     def _fixed_rows(self, xc, yc, zc, shift_v: int) -> list[np.ndarray]:
         u, v = self.to_pixels(xc, yc, zc)

@@ -29,6 +29,14 @@ _HOUSE_WALLS = [(228, 232, 236), (170, 200, 215), (200, 185, 160), (70, 85, 150)
 _ROOFS = [(60, 60, 65), (40, 55, 95), (70, 75, 80), (45, 45, 120)]
 _SIGNS = [(60, 120, 30), (235, 235, 235), (30, 190, 235), (150, 70, 20)]
 _VIEW_M = 220.0
+_TRUNK = np.array([45.0, 60.0, 75.0])
+_LEAF, _LEAF_SHADE = np.array([35.0, 75.0, 40.0]), np.array([25.0, 45.0, 45.0])
+_NEEDLE = np.array([1.0, 0.8, 0.6])
+_POLE = np.array([62.0, 78.0, 92.0])
+_ARM = np.array([-0.9, 0.0, 0.9])  # cross-arm: where the three wires hang, across the road
+_WIRE_T = np.linspace(0.0, 1.0, 7)  # points along a wire
+_WIRE_SAG = 0.9 * 4.0 * _WIRE_T * (1.0 - _WIRE_T)  # its sag (m) at those points
+_POST_Z = np.array([0.0, 0.6])  # a guard-rail post's foot and top
 
 
 class PropPainter:
@@ -52,15 +60,42 @@ class PropPainter:
 
     def _in_view(self, pose: CameraPose, kind: str, s_cam: float, near: float = -15.0,
                  far: float = _VIEW_M):
+        """(props, indices, depth) of the props of ``kind`` whose foot is in view."""
+        found = self._feet_in_view(pose, kind, s_cam, near, far)
+        return None if found is None else found[:3]
+
+    def _feet_in_view(self, pose: CameraPose, kind: str, s_cam: float, near: float = -15.0,
+                      far: float = _VIEW_M):
+        """:meth:`_in_view` plus the kept feet's camera x (right) and forward distance
+        (``ahead``), which the callers reuse instead of projecting the feet again."""
         props = getattr(self.scene, kind)
         win = props.window(s_cam + near, s_cam + far)
         if win.start == win.stop:
             return None
-        idx = np.arange(win.start, win.stop)
-        xc, yc, zc = self.cam.to_camera(pose, props["x"][win], props["y"][win], 0.0)
-        u = self.cam.cx + self.cam.fx * xc / np.maximum(zc, 1e-3)
-        keep = (zc > 1.0) & (u > -0.6 * self.cam.width) & (u < 1.6 * self.cam.width)
-        return props, idx[keep], zc[keep]
+        cam = self.cam
+        # to_camera's arithmetic for ground points (z = 0), without the unused camera y
+        dx, dy = props["x"][win] - pose.x, props["y"][win] - pose.y
+        ahead = dx * pose.cos + dy * pose.sin
+        xc = dx * pose.sin - dy * pose.cos
+        zc, _ = cam.lift(ahead, cam.h - 0.0)
+        u = cam.cx + cam.fx * xc / np.maximum(zc, 1e-3)
+        keep = (zc > 1.0) & (u > -0.6 * cam.width) & (u < 1.6 * cam.width)
+        idx = np.nonzero(keep)[0]
+        if not len(idx):  # none in view: the callers' array work on nothing is skipped
+            return None
+        idx += win.start
+        return props, idx, zc[keep], xc[keep], ahead[keep]
+
+    def _stand(self, right: np.ndarray, ahead: np.ndarray,
+               heights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixels u, v (n, k) and depth of points at ``heights`` (n, k) over n ground points
+        whose camera x and forward distance are known: :meth:`PinholeCamera.to_camera` of
+        the repeated points gives the very same numbers (every element's arithmetic is the
+        same), with neither the repeat nor the repeated rotation."""
+        cam = self.cam
+        zc, yc = cam.lift(ahead[:, None], cam.h - heights)
+        u, v = cam.to_pixels(right[:, None], yc, zc)  # (n, 1) broadcasts over the heights
+        return u, v, zc
 
     def _column(self, pose: CameraPose, x: float, y: float, zs) -> tuple[np.ndarray, ...]:
         """Pixel u, v of points at heights ``zs`` above a ground point, and its depth."""
@@ -71,39 +106,43 @@ class PropPainter:
 
     # --- trees and bushes ------------------------------------------------------------------
     def _trees(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
-        found = self._in_view(pose, "trees", s_cam, far=190.0)
+        found = self._feet_in_view(pose, "trees", s_cam, far=190.0)
         if found is None:
             return
-        t, idx, depth = found
-        conifer = t["conifer"][idx] > 0.5
-        r, cz, th = t["crown_r"][idx], t["crown_z"][idx], t["trunk_h"][idx]
-        heights = np.stack([np.zeros_like(r), th, np.where(conifer, cz * 1.55, cz)], 1)
+        t, idx, depth, right, ahead = found
         n = len(idx)
-        xc, yc, zc = self.cam.to_camera(pose, np.repeat(t["x"][idx], 3).reshape(n, 3),
-                                        np.repeat(t["y"][idx], 3).reshape(n, 3), heights)
-        u, v = self.cam.to_pixels(xc, yc, zc)
+        conifer = t["conifer"][idx] > 0.5
+        r, cz = t["crown_r"][idx], t["crown_z"][idx]
+        heights = np.zeros((n, 3))
+        heights[:, 1] = t["trunk_h"][idx]
+        heights[:, 2] = cz
+        heights[conifer, 2] *= 1.55  # a conifer's tip (np.where's both branches cost more)
+        u, v, _ = self._stand(right, ahead, heights)
         lo = light.ambient * 0.7 + light.sun * 0.25
         hi = light.ambient * 0.9 + light.sun * 0.75
         haze = 1.0 - np.exp(-depth / haze_m)
         sh = t["shade"][idx][:, None]
-        green = np.array([35.0, 75.0, 40.0]) + sh * np.array([25.0, 45.0, 45.0])
-        green = np.where(conifer[:, None], green * np.array([1.0, 0.8, 0.6]), green)
-        dark, bright = lit_many(green, lo, light, haze), lit_many(green, hi, light, haze)
-        trunk = lit_many(np.tile([45.0, 60.0, 75.0], (n, 1)), lo, light, haze)
+        green = _LEAF + sh * _LEAF_SHADE
+        green[conifer] *= _NEEDLE  # conifers are darker and bluer
+        # dark crown, bright crown and trunk in one lit_many call (rows: the same arithmetic)
+        base = np.concatenate([green, green, np.broadcast_to(_TRUNK, (n, 3))])
+        level = np.repeat(np.array([lo, hi, lo]), n)
+        colours = lit_many(base, level, light, np.concatenate([haze, haze, haze]))
         sun_side = -1.0 if math.sin(light.sun_az - pose.yaw) > 0 else 1.0
         scale = self.cam.fx / depth
         shapes = _tree_shapes(u, v, r * scale, conifer, scale, sun_side)
         for k, (depth_k, shape) in enumerate(zip(depth.tolist(), shapes, strict=True)):
-            out.append((depth_k, _tree_draw(shape, dark[k], bright[k], trunk[k])))
+            out.append((depth_k, _tree_draw(shape, colours[k], colours[n + k],
+                                            colours[2 * n + k])))
 
     def _bushes(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
-        found = self._in_view(pose, "bushes", s_cam, far=120.0)
+        found = self._feet_in_view(pose, "bushes", s_cam, far=120.0)
         if found is None:
             return
-        b, idx, depth = found
-        n = len(idx)
-        xc, yc, zc = self.cam.to_camera(pose, b["x"][idx], b["y"][idx], b["r"][idx] * 0.55)
-        u, v = self.cam.to_pixels(xc, yc, zc)
+        b, idx, depth, right, ahead = found
+        cam = self.cam
+        zc, yc = cam.lift(ahead, cam.h - b["r"][idx] * 0.55)  # the bush's centre
+        u, v = cam.to_pixels(right, yc, zc)
         sh = b["shade"][idx][:, None]
         green = np.array([30.0, 80.0, 60.0]) + sh * np.array([30.0, 40.0, 30.0])
         colours = lit_many(green, light.ambient * 0.8 + light.sun * 0.45, light,
@@ -116,42 +155,41 @@ class PropPainter:
             def draw(img, centre=(cu[k], cv[k]), axes=(a0[k], a1[k]), colour=colours[k]) -> None:
                 cv2.ellipse(img, centre, axes, 0.0, 0.0, 360.0, colour, -1, cv2.LINE_AA, _S)
             out.append((depth_k, draw))
-        del n
 
     # --- poles and wires -------------------------------------------------------------------
     def _poles(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
         """Poles, cross-arms and three sagging wires to the next pole, projected together."""
-        found = self._in_view(pose, "poles", s_cam, near=-60.0)
+        found = self._feet_in_view(pose, "poles", s_cam, near=-60.0)
         if found is None:
             return
-        p, idx, depth = found
+        p, idx, depth, right, ahead = found
         cam, road, n = self.cam, self.scene.geometry, len(idx)
         height = p["height"][idx]
-        xc, yc, zc = cam.to_camera(pose, np.repeat(p["x"][idx], 2).reshape(n, 2),
-                                   np.repeat(p["y"][idx], 2).reshape(n, 2),
-                                   np.stack([np.zeros(n), height], 1))
-        u, v = cam.to_pixels(xc, yc, zc)
-        arm = np.array([-0.9, 0.0, 0.9])
+        foot_top = np.zeros((n, 2))
+        foot_top[:, 1] = height
+        u, v, _ = self._stand(right, ahead, foot_top)
         nxt = np.minimum(idx + 1, len(p) - 1)
-        ax, ay = road.to_world(np.repeat(p["s"][idx], 3).reshape(n, 3), p["d"][idx][:, None] + arm)
-        bx, by = road.to_world(np.repeat(p["s"][nxt], 3).reshape(n, 3), p["d"][nxt][:, None] + arm)
+        # the cross-arm ends of this pole and the next, in one to_world call (element-wise)
+        both = np.concatenate([idx, nxt])
+        ex, ey = road.to_world(np.broadcast_to(p["s"][both][:, None], (2 * n, 3)),
+                               p["d"][both][:, None] + _ARM)
+        ax, ay, bx, by = ex[:n], ey[:n], ex[n:], ey[n:]
         wired = (nxt > idx) & (np.abs(p["d"][nxt] - p["d"][idx]) < 2.5) & (
             p["s"][nxt] - p["s"][idx] < 80.0)
-        tt = np.linspace(0.0, 1.0, 7)
+        tt = _WIRE_T
         wx = ax[:, :, None] + (bx - ax)[:, :, None] * tt
         wy = ay[:, :, None] + (by - ay)[:, :, None] * tt
-        wz = (height - 0.5)[:, None, None] - 0.9 * 4.0 * tt * (1.0 - tt) + np.zeros((n, 3, 1))
+        wz = (height - 0.5)[:, None, None] - _WIRE_SAG + np.zeros((n, 3, 1))
         wxc, wyc, wzc = cam.to_camera(pose, wx, wy, wz)
         wu, wv = cam.to_pixels(wxc, wyc, wzc)
         wpix = cam.fixed_grid(wu, wv)
         wok = wzc > NEAR_M * 3
         haze = 1.0 - np.exp(-depth / haze_m)
-        colours = lit_many(np.tile([62.0, 78.0, 92.0], (n, 1)),
+        colours = lit_many(np.broadcast_to(_POLE, (n, 3)),
                            light.ambient * 0.8 + light.sun * 0.3, light, haze)
         wire_c = lit((40, 40, 40), light.ambient, light, 0.3)
         w = np.maximum(0.6, 0.26 * cam.fx / depth)
-        rect = np.rint(np.stack([u[:, 0] - w / 2, v[:, 0], u[:, 0] + w / 2, v[:, 1]], 1)
-                       * _ONE).astype(int).tolist()
+        rect = _rounded([u[:, 0] - w / 2, v[:, 0], u[:, 0] + w / 2, v[:, 1]]).tolist()
         arm_w = np.maximum(1, (w * 0.6).astype(int)).tolist()
         wok_n = wok.sum(axis=2)
         wired_l, arm_ok = wired.tolist(), wok[:, :, 0].all(axis=1).tolist()
@@ -254,27 +292,59 @@ class PropPainter:
                 continue
             d = (lay.right_edge - lay.shoulder_m - 0.4) if side < 0 else (
                 lay.left_edge + lay.shoulder_m + 0.4)
-            ss = np.concatenate([np.linspace(a, min(b, a + 20.0), 8),
-                                 np.geomspace(min(b, a + 20.0) + 1.0, b + 1.0, 16) - 1.0])
+            mid = min(b, a + 20.0)
+            ss = np.concatenate([np.linspace(a, mid, 8), _geomspace(mid + 1.0, b + 1.0, 16) - 1.0])
             x, y = self.scene.geometry.to_world(ss, np.full_like(ss, d))
             level = light.ambient + light.sun * 0.4
             colour = lit((175, 180, 182), level, light, 1.0 - math.exp(-60.0 / haze_m))
-            lo = self.cam.polygon(pose, np.concatenate([x, x[::-1]]),
-                                  np.concatenate([y, y[::-1]]),
-                                  np.concatenate([np.full(len(x), 0.55), np.full(len(x), 0.85)]))
+            # the rail's stations are rotated into the camera frame once; the rail (0.55 m to
+            # 0.85 m) and the posts (0 to 0.6 m) are points at heights over them
+            dx, dy = x - pose.x, y - pose.y
+            ahead = dx * pose.cos + dy * pose.sin
+            right = dx * pose.sin - dy * pose.cos
+            lo = self._rail(pose, x, y, right, ahead)
             if lo is not None:
                 cv2.fillPoly(img, [lo], colour, cv2.LINE_AA, _S)
             post = lit((90, 95, 100), level, light, 0.2)
             near = ss < s_cam + 30.0  # posts farther away are about a pixel: the rail shows
-            xc, yc, zc = self.cam.to_camera(pose, np.repeat(x[near], 2).reshape(-1, 2),
-                                            np.repeat(y[near], 2).reshape(-1, 2),
-                                            np.array([0.0, 0.6]))
-            ok = zc.min(axis=1) > 1.0
-            u, v = self.cam.to_pixels(xc[ok], yc[ok], zc[ok])
-            pts = self.cam.fixed_grid(u, v)
-            width = np.maximum(1, (0.12 * self.cam.fx / zc[ok, 0]).astype(int))
-            for w in np.unique(width):  # one polylines call per line width
-                cv2.polylines(img, list(pts[width == w]), False, post, int(w), cv2.LINE_8, _S)
+            self._posts(img, right[near], ahead[near], post)
+
+    def _rail(self, pose: CameraPose, x: np.ndarray, y: np.ndarray, right: np.ndarray,
+              ahead: np.ndarray) -> np.ndarray | None:
+        """The rail band's fixed-point polygon: the lower edge out, the upper edge back, as
+        :meth:`PinholeCamera.polygon` of those points gives it (that call itself where the
+        band reaches behind the near plane and is clipped)."""
+        cam = self.cam
+        zc_lo, yc_lo = cam.lift(ahead, cam.h - 0.55)
+        zc_hi, yc_hi = cam.lift(ahead, cam.h - 0.85)
+        zc = np.concatenate([zc_lo, zc_hi[::-1]])
+        if zc.min() < NEAR_M:
+            return cam.polygon(pose, np.concatenate([x, x[::-1]]), np.concatenate([y, y[::-1]]),
+                               np.concatenate([np.full(len(x), 0.55), np.full(len(x), 0.85)]))
+        u, v = cam.to_pixels(np.concatenate([right, right[::-1]]),
+                             np.concatenate([yc_lo, yc_hi[::-1]]), zc)
+        return cam.fixed(u, v)
+
+    def _posts(self, img: np.ndarray, right: np.ndarray, ahead: np.ndarray, colour) -> None:
+        """Posts (foot to 0.6 m) at the near stations; one polylines call per line width."""
+        cam = self.cam
+        zc, yc = cam.lift(ahead[:, None], cam.h - _POST_Z)
+        ok = zc.min(axis=1) > 1.0
+        u, v = cam.to_pixels(right[:, None][ok], yc[ok], zc[ok])
+        pts = cam.fixed_grid(u, v)
+        width = np.maximum(1, (0.12 * cam.fx / zc[ok, 0]).astype(int))
+        for w in np.unique(width):
+            cv2.polylines(img, list(pts[width == w]), False, colour, int(w), cv2.LINE_8, _S)
+
+
+def _geomspace(start: float, stop: float, num: int) -> np.ndarray:
+    """``np.geomspace(start, stop, num)`` for positive floats, without its argument handling
+    (which costs four times the arithmetic): the powers of ten of the evenly spaced
+    logarithms, the ends set to ``start`` and ``stop`` exactly, as np.geomspace does; the
+    same numbers (checked against it on 200,000 random intervals)."""
+    out = np.power(10.0, np.linspace(np.log10(start), np.log10(stop), num))
+    out[0], out[-1] = start, stop
+    return out
 
 
 # counter-clockwise from outside for a house left of the road (d > 0); mirrored on the right.
@@ -338,17 +408,13 @@ def _tree_shapes(u: np.ndarray, v: np.ndarray, rp: np.ndarray, conifer: np.ndarr
     same arithmetic, element by element, as one tree at a time)."""
     u0, v0, v1, u2, v2 = u[:, 0], v[:, 0], v[:, 1], u[:, 2], v[:, 2]
     w = np.maximum(0.5, 0.35 * scale * np.where(conifer, 1.6, 1.0))
-    rect = np.rint(np.stack([(u0 - w / 2), v0, (u0 + w / 2), v1], 1) * _ONE).astype(int)
-    tri = np.rint(np.stack([u2, v2, u0 - rp, v1, u0 + rp, v1], 1) * _ONE).astype(np.int32)
-    half = np.rint(np.stack([u2, v2, u0 + sun_side * rp, v1, u0, v1], 1) * _ONE).astype(
-        np.int32)
-    disc = [np.rint(u0 * _ONE).astype(int), np.rint(v2 * _ONE).astype(int),
-            (rp * _ONE).astype(int)]
-    for du, dv, k, _ in _CLUMPS:
-        disc += [np.rint((u0 + sun_side * du * rp) * _ONE).astype(int),
-                 np.rint((v2 + dv * rp) * _ONE).astype(int), (k * rp * _ONE).astype(int)]
-    disc_rows = np.stack(disc, 1).tolist()
-    rect_rows, rp_list, con = rect.tolist(), rp.tolist(), conifer.tolist()
+    rect = _rounded([(u0 - w / 2), v0, (u0 + w / 2), v1])
+    con = conifer.tolist()
+    if any(con):
+        tri = _rounded([u2, v2, u0 - rp, v1, u0 + rp, v1], np.int32)
+        half = _rounded([u2, v2, u0 + sun_side * rp, v1, u0, v1], np.int32)
+    disc_rows = _discs(u0, v2, rp, sun_side).tolist()
+    rect_rows, rp_list = rect.tolist(), rp.tolist()
     out = []
     for k in range(len(rp_list)):
         x0, y0, x1, y1 = rect_rows[k]
@@ -358,6 +424,35 @@ def _tree_shapes(u: np.ndarray, v: np.ndarray, rp: np.ndarray, conifer: np.ndarr
         else:
             out.append((rp_list[k], (x0, y0), (x1, y1), None, None, disc_rows[k]))
     return out
+
+
+# the crown disc and its clumps as columns: the offset along v (in crown radii) and the radius
+# factor (the offset along u depends on the sun's side, see _discs)
+_DISC_DV = np.array([0.0] + [c[1] for c in _CLUMPS])
+_DISC_K = np.array([1.0] + [c[2] for c in _CLUMPS])
+
+
+def _discs(u0: np.ndarray, v2: np.ndarray, rp: np.ndarray, sun_side: float) -> np.ndarray:
+    """(n, 18) fixed-point circles of n broadleaf crowns: centre u, v and radius of the disc,
+    then of each clump. Vectorised over trees and clumps at once; per element the arithmetic
+    of ``rint((u0 + sun_side * du * rp) * ONE)``, ``rint((v2 + dv * rp) * ONE)`` and
+    ``int(k * rp * ONE)`` (the disc itself: ``rint(u0 * ONE)``, ``rint(v2 * ONE)``,
+    ``int(rp * ONE)``), as the clump-by-clump code gave."""
+    n = len(rp)
+    cols = np.empty((n, len(_DISC_K), 3))
+    rp_ = rp[:, None]
+    du = np.array([0.0] + [sun_side * c[0] for c in _CLUMPS])  # sun_side * du, as floats
+    cu = u0[:, None] + du[None, 1:] * rp_
+    cols[:, 0, 0] = u0
+    cols[:, 1:, 0] = cu
+    cols[:, 0, 1] = v2
+    cols[:, 1:, 1] = v2[:, None] + _DISC_DV[None, 1:] * rp_
+    cols[:, :, :2] *= _ONE
+    np.rint(cols[:, :, :2], out=cols[:, :, :2])
+    cols[:, 0, 2] = rp
+    cols[:, 1:, 2] = _DISC_K[None, 1:] * rp_
+    cols[:, :, 2] *= _ONE
+    return cols.reshape(n, -1).astype(int)  # radii truncate, as int() does
 
 
 def _tree_draw(shape: tuple, dark, bright, trunk):
@@ -380,6 +475,17 @@ def _tree_draw(shape: tuple, dark, bright, trunk):
             cv2.circle(img, (disc[at], disc[at + 1]), disc[at + 2],
                        bright if colour else dark, -1, line, _S)
     return draw
+
+
+def _rounded(columns: list[np.ndarray], dtype=int) -> np.ndarray:
+    """``rint(stack(columns, 1) * ONE).astype(dtype)``: fixed-point columns side by side,
+    filled into one array (np.stack's generality costs more than the rest here)."""
+    out = np.empty((len(columns[0]), len(columns)))
+    for k, col in enumerate(columns):
+        out[:, k] = col
+    out *= _ONE
+    np.rint(out, out=out)
+    return out.astype(dtype)
 
 
 def _pt(u: float, v: float) -> tuple[int, int]:

@@ -65,6 +65,7 @@ class Renderer:
         self._noise_pos = np.clip(dark, 0, 255).astype(np.uint8)
         self._noise_neg = np.clip(-dark, 0, 255).astype(np.uint8)
         self._sprites: dict[int, np.ndarray] = {}
+        self._noise_bounds = np.array([len(self._lens), 16, 16])  # lens variant, row, column
 
     _LENS_ONE = 200.0  # lens-image value of a factor 1.0 (headroom for noise above it)
 
@@ -170,7 +171,8 @@ class Renderer:
         """Exposure gain, vignetting and sensor noise; the noise pattern is seeded by the
         frame index (frames stay a pure function of their state)."""
         rng = np.random.default_rng([self.scene.seed, 43, index])
-        k, oy, ox = (int(v) for v in rng.integers(0, (len(self._lens), 16, 16)))
+        # the bounds as a ready array: the same draws as the tuple, without its conversion
+        k, oy, ox = rng.integers(0, self._noise_bounds).tolist()
         h, w = img.shape[:2]
         cv2.multiply(img, self._lens[k][oy:oy + h, ox:ox + w], dst=img,
                      scale=gain / self._LENS_ONE)

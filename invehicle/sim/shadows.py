@@ -26,6 +26,7 @@ _MAX_REACH_M = 40.0
 _CIRCLE = np.linspace(0.0, 2.0 * math.pi, 12, endpoint=False)
 _FWD_SIGNS = np.array([1.0, -1.0, -1.0, 1.0])  # a car's footprint corners, forward and left
 _LEFT_SIGNS = np.array([1.0, 1.0, -1.0, -1.0])
+_NEXT = np.array([1, 2, 3, 0])  # a footprint's next corner
 
 
 class ShadowCaster:
@@ -54,14 +55,21 @@ class ShadowCaster:
         out: dict[int, list[np.ndarray]] = {}
         crisp = light.sun > 0.15 and light.sun_elev > 0.03
         level = int(LIT * light.shadow_ratio) if crisp else LIT
+        # (mask value, x, y, ordered) of every polygon set, all projected in one step
+        sets: list[tuple[int, np.ndarray, np.ndarray, bool]] = []
         if crisp:
             static = self._static
             if static is None or static.light != light:
                 static = self._static = _StaticShadows(self.scene, light)
-            self._trees(out, pose, s_cam, static, level, shift_v)
-            self._poles(out, pose, s_cam, static, level, shift_v)
-            self._houses(out, pose, s_cam, static, level, shift_v)
-        self._cars(out, pose, cars, light, level, crisp, shift_v)
+            self._trees(sets, s_cam, static, level)
+            self._poles(sets, s_cam, static, level)
+            self._houses(sets, s_cam, static, level)
+        self._cars(sets, pose, cars, light, level, crisp)
+        if sets:
+            projected = self.cam.ground_polygon_sets(
+                pose, [(x, y, ordered) for _, x, y, ordered in sets], shift_v=shift_v)
+            for (value, _, _, _), polys in zip(sets, projected, strict=True):
+                self._emit(out, polys, value)
         self._tunnels(out, pose, s_cam, light, shift_v)
         return out
 
@@ -70,8 +78,7 @@ class ShadowCaster:
         if polys:
             out.setdefault(value, []).extend(polys)
 
-    def _trees(self, out, pose, s_cam, static: _StaticShadows, level: int,
-               shift_v: int) -> None:
+    def _trees(self, sets, s_cam, static: _StaticShadows, level: int) -> None:
         win = self.scene.trees.window(s_cam - 20.0, s_cam + 75.0)
         if win.start == win.stop:
             return
@@ -82,30 +89,26 @@ class ShadowCaster:
         # rows are (blob, tree): the three blobs of every kept tree, then the trunks
         bx = static.blob_x[:, keep].reshape(-1, _CIRCLE.size)
         by = static.blob_y[:, keep].reshape(-1, _CIRCLE.size)
-        self._emit(out, self.cam.polygons(pose, bx, by, 0.0, shift_v=shift_v), level)
-        self._emit(out, self.cam.polygons(pose, static.trunk_x[keep], static.trunk_y[keep], 0.0,
-                                          shift_v=shift_v), level)
+        sets.append((level, bx, by, False))
+        sets.append((level, static.trunk_x[keep], static.trunk_y[keep], False))
 
-    def _poles(self, out, pose, s_cam, static: _StaticShadows, level: int,
-               shift_v: int) -> None:
+    def _poles(self, sets, s_cam, static: _StaticShadows, level: int) -> None:
         win = self.scene.poles.window(s_cam - 20.0, s_cam + 90.0)
         if win.start == win.stop:
             return
-        self._emit(out, self.cam.polygons(pose, static.pole_x[win], static.pole_y[win], 0.0,
-                                          ordered=True, shift_v=shift_v), level)
+        sets.append((level, static.pole_x[win], static.pole_y[win], True))
 
-    def _houses(self, out, pose, s_cam, static: _StaticShadows, level: int,
-                shift_v: int) -> None:
+    def _houses(self, sets, s_cam, static: _StaticShadows, level: int) -> None:
         win = self.scene.houses.window(s_cam - 30.0, s_cam + 100.0)
         if win.start == win.stop:
             return
         a, b = win.start, win.stop
         sx = np.concatenate([static.house_x[a:b], static.prism_x[4 * a:4 * b]])
         sy = np.concatenate([static.house_y[a:b], static.prism_y[4 * a:4 * b]])
-        self._emit(out, self.cam.polygons(pose, sx, sy, 0.0, shift_v=shift_v), level)
+        sets.append((level, sx, sy, False))
 
-    def _cars(self, out, pose, cars: list[CarView], light: Light, level: int,
-              crisp: bool, shift_v: int) -> None:
+    def _cars(self, sets, pose, cars: list[CarView], light: Light, level: int,
+              crisp: bool) -> None:
         if not cars:
             return
         cols = np.array([(c.heading, c.x, c.y, c.length / 2 + 0.1, c.width / 2 + 0.05)
@@ -122,9 +125,9 @@ class ShadowCaster:
                 reach = np.minimum(height * 0.6 / math.tan(light.sun_elev), 12.0)
                 sx, sy = _prism_shadow(x[near], y[near], -math.cos(light.sun_az) * reach,
                                        -math.sin(light.sun_az) * reach)
-                self._emit(out, self.cam.polygons(pose, sx, sy, 0.0, shift_v=shift_v), level)
+                sets.append((level, sx, sy, False))
         contact = int(LIT * 0.35)  # contact shadows, in one step
-        self._emit(out, self.cam.polygons(pose, x, y, 0.0, shift_v=shift_v), contact)
+        sets.append((contact, x, y, False))
 
     def _tunnels(self, out, pose, s_cam: float, light: Light, shift_v: int) -> None:
         scene = self.scene
@@ -226,7 +229,20 @@ def _prism_shadow(x: np.ndarray, y: np.ndarray, tx: np.ndarray,
     footprint and the parallelogram each edge sweeps (their union is the shadow; overlaps do
     not matter in a light mask). Returns (5n, 4) polygon corners."""
     tx, ty = np.asarray(tx, float).reshape(-1, 1), np.asarray(ty, float).reshape(-1, 1)
-    nx, ny = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
-    px = np.stack([x, nx, nx + tx, x + tx], axis=2).reshape(-1, 4)
-    py = np.stack([y, ny, ny + ty, y + ty], axis=2).reshape(-1, 4)
-    return np.concatenate([x, px]), np.concatenate([y, py])
+    return _sweep(x, tx), _sweep(y, ty)
+
+
+def _sweep(x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """One coordinate of :func:`_prism_shadow`: the footprints, then per edge (corner k to
+    k + 1) the corners k, k + 1, k + 1 + t, k + t; filled in place (np.roll and np.stack
+    cost more than the arithmetic here)."""
+    n = len(x)
+    nxt = x[:, _NEXT]
+    out = np.empty((n + 4 * n, 4))
+    out[:n] = x
+    quads = out[n:].reshape(n, 4, 4)
+    quads[:, :, 0] = x
+    quads[:, :, 1] = nxt
+    quads[:, :, 2] = nxt + t
+    quads[:, :, 3] = x + t
+    return out

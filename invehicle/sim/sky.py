@@ -31,6 +31,9 @@ class Panorama:
         self.half = (max(2, self.rows // 2), max(2, self.width // 2))
         rng = np.random.default_rng([seed, 40])
         self._clouds = self._cloud_alpha(rng)
+        # the cover repeated per colour channel: the per-light blend then runs over contiguous
+        # arrays (numpy broadcasting a (H, W, 1) operand loops three elements at a time)
+        self._clouds3 = np.repeat(self._clouds[..., None], 3, axis=2)
         self._hills = [self._hill_profile(rng, amp, rough) for amp, rough in
                        ((rng.uniform(0.03, 0.10), 0.5), (rng.uniform(0.01, 0.04), 1.0))]
         self._tree_line = rng.random() < 0.6
@@ -87,11 +90,24 @@ class Panorama:
                          interpolation=cv2.INTER_NEAREST)
         cloud = np.array(lit((225, 225, 228), 0.45 + 0.6 * light.ground_level, light),
                          dtype=np.float32)
-        alpha = self._clouds * (1.0 - 0.5 * light.dusk)
-        sky += (cloud[None, None, :] - sky) * alpha[..., None]
+        # sky += (cloud - sky) * alpha, alpha = cover * (1 - dusk / 2): the same float32
+        # operations per element, on contiguous arrays and with one temporary
+        blend = np.empty_like(sky)
+        for c in range(3):
+            blend[..., c] = cloud[c]
+        np.subtract(blend, sky, out=blend)
+        blend *= self._clouds3 * np.float32(1.0 - 0.5 * light.dusk)
+        sky += blend
         self._sun_glow(sky, light)
-        image = cv2.resize(np.clip(sky, 0, 255).astype(np.uint8), (self.width, self.rows),
+        np.clip(sky, 0, 255, out=sky)
+        # the panorama and, beside it, the copy of its first columns that lets a slice run
+        # past 360 degrees: one buffer, drawn in place (no concatenation of the whole image)
+        wide = np.empty((self.rows, self.width + cam.width, 3), np.uint8)
+        image = wide[:, : self.width]
+        drawn = cv2.resize(sky.astype(np.uint8), (self.width, self.rows), dst=image,
                            interpolation=cv2.INTER_LINEAR)
+        if drawn is not image:  # an OpenCV that would not write into the view
+            image[...] = drawn
         if light.sun_elev > -0.01 and light.sun > 0.3:
             cu = int(round(-light.sun_az * cam.fx)) % self.width
             cv_ = cam.horizon_v - cam.fy * math.tan(light.sun_elev)
@@ -105,8 +121,8 @@ class Panorama:
         if self._tree_line:
             self._fill_hill(image, self._hills[1] * 0.4 + 0.012, lit(
                 (45, 70, 45), 0.3 + 0.5 * light.ground_level, light, haze=0.25))
-        pad = image[:, : cam.width]
-        return np.ascontiguousarray(np.concatenate([image, pad], axis=1))
+        wide[:, self.width:] = image[:, : cam.width]
+        return wide
 
     def _sun_glow(self, sky: np.ndarray, light: Light) -> None:
         """Add the glow around the sun (or the afterglow at dusk) to the half-size sky."""
@@ -122,7 +138,10 @@ class Panorama:
         glow = np.exp(-(du * du + dv * dv) / (0.25 * fx) ** 2) * (0.25 + 0.75 * light.sun)
         colour = np.array([170, 225, 255.0], np.float32) if light.sun_elev > 0.2 else np.array(
             [90, 170, 255.0], np.float32)
-        add = glow[..., None] * colour * 0.9
+        add = np.empty(glow.shape + (3,), np.float32)  # glow * colour * 0.9, per channel
+        for c in range(3):
+            np.multiply(glow, colour[c], out=add[..., c])
+        add *= 0.9
         first = min(2 * half, hw - c0)  # in place, in at most two slices (no duplicate column)
         sky[:, c0:c0 + first] += add[:, :first]
         if first < 2 * half:

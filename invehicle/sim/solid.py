@@ -15,7 +15,7 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
-__all__ = ["box_vertices", "BOX_FACES", "face_level", "face_normals", "draw_solid",
+__all__ = ["box_vertices", "box_stack", "BOX_FACES", "face_level", "face_normals", "draw_solid",
            "draw_solids", "local_to_world"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
@@ -44,6 +44,25 @@ def box_vertices(x: float, y: float, heading: float, rear: float, front: float, 
     return np.stack([wx, wy, wz], 1)
 
 
+def box_stack(x: float, y: float, heading: float,
+              boxes: list[tuple[float, float, float, float, float, tuple[float, float, float]]],
+              ) -> np.ndarray:
+    """(len(boxes), 8, 3) world vertices of several boxes of one body, each given as
+    :func:`box_vertices`' (rear, front, half_w, z0, z1, top_inset): the same numbers as one
+    call per box (the offsets are summed as Python floats, the rotation is element-wise), in
+    one set of array operations."""
+    fwd, left, z = [], [], []
+    for rear, front, half_w, z0, z1, (ir, ifr, iw) in boxes:
+        fwd.append([rear, rear, front, front, rear + ir, rear + ir, front - ifr, front - ifr])
+        left.append([-half_w, half_w, half_w, -half_w,
+                     -half_w + iw, half_w - iw, half_w - iw, -half_w + iw])
+        z.append([z0] * 4 + [z1] * 4)
+    out = np.empty((len(boxes), 8, 3))
+    out[..., 0], out[..., 1] = local_to_world(x, y, heading, np.array(fwd), np.array(left))
+    out[..., 2] = z
+    return out
+
+
 _SUN: tuple = (None, None)  # (light, its sun direction): one tuple, swapped atomically
 
 
@@ -62,7 +81,9 @@ def _sun_vector(light: Light) -> np.ndarray:
 def face_level(normal: np.ndarray, light: Light) -> float:
     """Light on a face with unit outward ``normal``: sky light from above plus direct sun."""
     sun = _sun_vector(light)
-    sky = light.ambient * (0.62 + 0.38 * normal[2])
+    # float(): the same IEEE arithmetic as on numpy scalars, without their overhead; the dot
+    # product stays numpy's (a sum in another order would move the last bit of some levels)
+    sky = light.ambient * (0.62 + 0.38 * float(normal[2]))
     return float(sky + light.sun * max(0.0, float(normal @ sun)))
 
 
@@ -145,21 +166,29 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
     else:
         pix, front = projected
     eye = np.array([pose.x, pose.y, cam.h])
+    if normals is None and len(solids) > 1 and _one_shape(solids):
+        normals, facing = _batch_facing(solids, eye)
+    else:
+        if normals is None:
+            normals = [face_normals(verts, faces) for verts, faces, _ in solids]
+        # any point of a face's plane will do for the facing test
+        facing = [(((p0 - eye) * n).sum(axis=1) < 0.0).tolist() for p0, n in normals]
     out, base_index = [], 0
+    in_front = front.tolist()  # per vertex; a face needs no clipping if all of its are
     for s, (verts, faces, colours) in enumerate(solids):
         table = _table(faces)
-        p0, n = face_normals(verts, faces) if normals is None else normals[s]
-        facing = ((p0 - eye) * n).sum(axis=1) < 0.0  # any point of a face's plane will do
+        n = normals[s][1]
         shown: dict[str, np.ndarray] = {}
-        for k in np.nonzero(facing)[0].tolist():
+        for k, visible in enumerate(facing[s]):
+            if not visible:
+                continue
             name = table.names[k]
             shown[name] = n[k]
             colour = colours.get(name, colours.get("*"))
             if colour is None:
                 continue
-            idx = table.index[k] + base_index if base_index else table.index[k]
-            if front[idx].all():
-                poly = pix[idx]
+            if all(in_front[base_index + j] for j in table.lists[k]):
+                poly = pix[table.index[k] + base_index if base_index else table.index[k]]
             else:
                 pts = verts[table.lists[k]]
                 poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
@@ -170,3 +199,28 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
         out.append(shown)
         base_index += len(verts)
     return out
+
+
+def _one_shape(solids) -> bool:
+    """All solids have the same faces and vertex count (a vehicle's boxes)."""
+    verts0, faces0, _ = solids[0]
+    return all(f is faces0 and len(v) == len(verts0) for v, f, _ in solids)
+
+
+def _batch_facing(solids, eye: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]],
+                                                    list[list[bool]]]:
+    """:func:`face_normals` and the facing test of solids of one shape, stacked: the same
+    element-wise arithmetic as solid by solid (each sum is still over one face's three
+    products, in order), in one set of array operations instead of one per solid."""
+    table = _table(solids[0][1])
+    verts = np.stack([v for v, _, _ in solids])  # (solids, vertices, 3)
+    p0 = verts[:, table.first[:, 0]]
+    a = verts[:, table.first[:, 1]] - p0
+    b = verts[:, table.first[:, 2]] - p0
+    n = np.empty_like(a)
+    n[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    n[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    n[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    n /= np.maximum(np.sqrt((n * n).sum(axis=2)), 1e-9)[..., None]
+    facing = (((p0 - eye) * n).sum(axis=2) < 0.0).tolist()
+    return [(p0[k], n[k]) for k in range(len(solids))], facing

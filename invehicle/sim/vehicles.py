@@ -15,9 +15,9 @@ import cv2
 import numpy as np
 
 from .lighting import Light, lit
-from .project import CameraPose, PinholeCamera
+from .project import NEAR_M, CameraPose, PinholeCamera
 from .props import Drawable
-from .solid import BOX_FACES, box_vertices, draw_solids, local_to_world
+from .solid import BOX_FACES, box_stack, box_vertices, draw_solids, local_to_world
 from .traffic import CarView
 
 __all__ = ["VehiclePainter", "Glow"]
@@ -26,6 +26,10 @@ Glow = tuple[float, float, float, tuple[float, float, float]]  # u, v, radius px
 _S = PinholeCamera.SHIFT
 _GLASS = (75, 62, 52)
 _TYRE = (25, 25, 28)
+_UNDER = {"*": _TYRE}
+_LAMP_SIGN = np.array([[1.0] * 4, [-1.0] * 4, [0.0] * 4])
+_LAMP_OFFSET = np.array([[-0.35, -0.05, -0.05, -0.35], [0.35, 0.05, 0.05, 0.35],
+                         [-0.26, 0.26, 0.26, -0.26]])
 
 
 class VehiclePainter:
@@ -62,9 +66,17 @@ class VehiclePainter:
         solids = self._solids(car, hl, hw, height) if z < 70.0 else self._far_solid(car, hl, hw)
 
         def draw(img: np.ndarray) -> None:
-            draw_solids(img, self.cam, pose, [(v, BOX_FACES, c) for v, c in solids], light,
-                        haze, shade)
-            self._lamps(img, pose, car, hl, hw, light, haze, lights_on, z)
+            # the boxes' vertices and the lamp quads' corners projected in one step (each
+            # vertex's arithmetic is the one a projection per part would do)
+            quads = self._lamp_quads(pose, car, hl, hw)
+            cam, nv = self.cam, 8 * len(solids)
+            allv = np.concatenate([v for v, _ in solids] + [quads.reshape(12, 3)])
+            xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
+            pix = cam.fixed_grid(*cam.to_pixels(xc, yc, zc))
+            draw_solids(img, cam, pose, [(verts, BOX_FACES, c) for verts, c in solids], light,
+                        haze, shade, projected=(pix[:nv], zc[:nv] >= NEAR_M))
+            self._lamps(img, pose, car, light, haze, lights_on, z, quads,
+                        zc[nv:].reshape(3, 4), pix[nv:].reshape(3, 4, 2))
         return draw
 
     @staticmethod
@@ -74,43 +86,56 @@ class VehiclePainter:
         return [(box, {"*": car.colour})]
 
     def _solids(self, car: CarView, hl: float, hw: float, height: float):
+        """Under-body, body and cabin (a truck: body and cab); their vertices are built in one
+        step (:func:`box_stack`)."""
         body = car.colour
-        under = {"*": _TYRE}
-        x, y, h = car.x, car.y, car.heading
-        out = [(box_vertices(x, y, h, -hl + 0.5, hl - 0.5, hw - 0.08, 0.0, 0.42), under)]
+        none = (0.0, 0.0, 0.0)
+        boxes = [(-hl + 0.5, hl - 0.5, hw - 0.08, 0.0, 0.42, none)]
         if car.kind == "truck":
-            out.append((box_vertices(x, y, h, -hl, hl - 2.2, hw, 0.55, height), {"*": body}))
-            out.append((box_vertices(x, y, h, hl - 2.1, hl, hw - 0.1, 0.45, height * 0.8),
-                        {"*": (200, 200, 205), "front": _GLASS}))
-            return out
-        belt = {"sedan": 0.95, "suv": 1.05, "van": 1.15}[car.kind]
-        out.append((box_vertices(x, y, h, -hl, hl, hw, 0.3, belt), {"*": body}))
-        if car.kind == "van":
-            inset = (0.15, 0.9, 0.08)
-            rear, front = -hl, hl - 0.2
+            boxes += [(-hl, hl - 2.2, hw, 0.55, height, none),
+                      (hl - 2.1, hl, hw - 0.1, 0.45, height * 0.8, none)]
+            looks = [_UNDER, {"*": body}, {"*": (200, 200, 205), "front": _GLASS}]
         else:
-            inset = (0.3, 0.45, 0.14)
-            rear, front = -hl + (0.7 if car.kind == "sedan" else 0.35), hl - 1.5
-        cabin = box_vertices(x, y, h, rear, front, hw - 0.06, belt, height, inset)
-        out.append((cabin, {"*": _GLASS, "top": body}))
+            belt = {"sedan": 0.95, "suv": 1.05, "van": 1.15}[car.kind]
+            if car.kind == "van":
+                inset = (0.15, 0.9, 0.08)
+                rear, front = -hl, hl - 0.2
+            else:
+                inset = (0.3, 0.45, 0.14)
+                rear, front = -hl + (0.7 if car.kind == "sedan" else 0.35), hl - 1.5
+            boxes += [(-hl, hl, hw, 0.3, belt, none),
+                      (rear, front, hw - 0.06, belt, height, inset)]
+            looks = [_UNDER, {"*": body}, {"*": _GLASS, "top": body}]
+        verts = box_stack(car.x, car.y, car.heading, boxes)
+        return list(zip(verts, looks, strict=True))
+
+    @staticmethod
+    def _lamp_quads(pose, car: CarView, hl: float, hw: float) -> np.ndarray:
+        """World corners (3, 4, 3) of the two lamps and the plate on the end facing us."""
+        end = hl + 0.01 if _facing(pose, car) > 0 else -hl - 0.01
+        z0, z1 = (0.75, 0.92) if car.kind != "truck" else (0.7, 0.95)
+        # hw - 0.35 .. (right lamp), 0.35 - hw .. (left lamp), -0.26 .. 0.26 (plate): as
+        # hw * sign + offset, which is exact (x * +-1 and x * 0 are), so the same numbers
+        lat = hw * _LAMP_SIGN + _LAMP_OFFSET
+        out = np.empty((3, 4, 3))
+        out[..., 0], out[..., 1] = local_to_world(car.x, car.y, car.heading,
+                                                  np.full((3, 4), end), lat)
+        out[..., 2] = ((z0, z0, z1, z1), (z0, z0, z1, z1), (0.45, 0.45, 0.58, 0.58))
         return out
 
-    def _lamps(self, img, pose, car: CarView, hl: float, hw: float, light: Light, haze: float,
-               lights_on: float, z: float) -> None:
-        """Tail/brake lights and plate on the rear, headlights on the front (if facing us);
-        the three quads are projected together."""
+    def _lamps(self, img, pose, car: CarView, light: Light, haze: float,
+               lights_on: float, z: float, quads: np.ndarray, zc: np.ndarray,
+               pix: np.ndarray) -> None:
+        """Tail/brake lights and plate on the rear, headlights on the front (if facing us):
+        ``quads`` their world corners, ``zc`` and ``pix`` their depths and fixed-point pixels
+        (projected with the body); quads near or behind the near plane are clipped."""
         cam = self.cam
-        facing = (pose.x - car.x) * math.cos(car.heading) + (pose.y - car.y) * math.sin(
-            car.heading)
-        end = hl + 0.01 if facing > 0 else -hl - 0.01
-        z0, z1 = (0.75, 0.92) if car.kind != "truck" else (0.7, 0.95)
-        lat = np.array([[hw - 0.35, hw - 0.05, hw - 0.05, hw - 0.35],
-                        [0.35 - hw, 0.05 - hw, 0.05 - hw, 0.35 - hw],
-                        [-0.26, 0.26, 0.26, -0.26]])
-        wz = np.array([[z0, z0, z1, z1], [z0, z0, z1, z1], [0.45, 0.45, 0.58, 0.58]])
-        wx, wy = local_to_world(car.x, car.y, car.heading, np.full((3, 4), end), lat)
-        polys = [cam.polygon(pose, wx[k], wy[k], wz[k]) for k in range(3)] if z < 4.0 else \
-            _project_rows(cam, pose, wx, wy, wz)
+        facing = _facing(pose, car)
+        if z < 4.0 or zc.min() < 0.5:
+            polys = [cam.polygon(pose, quads[k, :, 0], quads[k, :, 1], quads[k, :, 2])
+                     for k in range(3)]
+        else:
+            polys = list(pix)
         if facing > 0:
             lamp = (215, 235, 240)
         else:
@@ -132,13 +157,8 @@ class VehiclePainter:
                                cv2.LINE_AA, _S)
 
 
-def _project_rows(cam: PinholeCamera, pose: CameraPose, wx, wy, wz) -> list:
-    """Rows of world quads wholly in front of the camera -> fixed-point polygons."""
-    xc, yc, zc = cam.to_camera(pose, wx, wy, wz)
-    if zc.min() < 0.5:
-        return [cam.polygon(pose, wx[k], wy[k], wz[k]) for k in range(len(wx))]
-    u, v = cam.to_pixels(xc, yc, zc)
-    pts = np.empty(u.shape + (2,), np.int32)
-    pts[..., 0] = np.rint(u * PinholeCamera.ONE)
-    pts[..., 1] = np.rint(v * PinholeCamera.ONE)
-    return list(pts)
+def _facing(pose: CameraPose, car: CarView) -> float:
+    """> 0 where the camera sees the car's front, < 0 its rear."""
+    return (pose.x - car.x) * math.cos(car.heading) + (pose.y - car.y) * math.sin(car.heading)
+
+

@@ -6,7 +6,9 @@ Pins itself to one core, simulates a drive (the human driving, traffic on) and k
 apart, so forest, open fields, suburbs, tunnels and changing light are all in the sample),
 then times, per resolution:
 
-* render: :meth:`Renderer.render` of every state (the figure the 10x-real-time target is about);
+* render: :meth:`Renderer.render` of every state (the figure issue 14's targets are about:
+  >= 10x real time at 640x480 and >= 20x at 320x240, i.e. <= 5.0 and <= 2.5 ms per frame;
+  the table says whether each is met);
 * JPEG: ``cv2.imencode`` at the calibrated quality of the same frames (reported separately);
 * generate: a whole short ``sim generate`` (world at 100 Hz, CAN encoding and logging, render,
   JPEG, files, pose.csv, contact sheet and map) at 640x480.
@@ -33,6 +35,7 @@ import argparse
 import datetime
 import importlib
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -50,6 +53,8 @@ from invehicle.sim.world import SIM_DT, World
 
 REALTIME_FPS = 20.0
 SIZES = ((640, 480), (320, 240))
+# issue 14's targets for the renderer alone on one core: times real time, per size
+TARGETS = {"640x480": 10.0, "320x240": 20.0}
 GAP_S = 20.0  # drive between two chunks of kept frames
 
 
@@ -94,6 +99,7 @@ def _time_many(fns, items, repeats: int) -> list[tuple[float, float]]:
 def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int,
             baseline: str | None = None) -> dict:
     pinned = pin_one_core()
+    load0 = os.getloadavg()[0]
     cv2.setNumThreads(1)
     world, states = _states(seed, frames, chunks)
     base = load_camera_calib()
@@ -122,6 +128,9 @@ def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int
             "realtime_ratio": 1.0 / r_cpu / REALTIME_FPS,
             "realtime_ratio_wall": 1.0 / r_wall / REALTIME_FPS,
             "realtime_ratio_with_jpeg": 1.0 / (r_cpu + j_cpu) / REALTIME_FPS,
+            "target_ratio": TARGETS[f"{w}x{h}"],
+            "target_ms_cpu": 1e3 / (TARGETS[f"{w}x{h}"] * REALTIME_FPS),
+            "target_met": 1.0 / r_cpu / REALTIME_FPS >= TARGETS[f"{w}x{h}"],
         }
         if old_cls is not None:
             b_cpu = timed[1][0]
@@ -131,6 +140,8 @@ def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int
     gen = _generate(seed, generate_s, base)
     return {
         "machine": describe_machine(f"OpenCV {cv2.__version__}"), "cpu": pinned, "date": datetime.date.today().isoformat(),
+        # other work on the machine slows even CPU-time figures (shared caches and cores)
+        "loadavg_1min": [round(load0, 2), round(os.getloadavg()[0], 2)],
         "seed": seed, "frames": frames, "chunks": chunks, "repeats": repeats,
         "baseline_fps": REALTIME_FPS, "baseline_package": baseline,
         "rows": rows, "generate": gen,
@@ -156,7 +167,9 @@ def table(r: dict) -> str:
     lines = [f"synthetic world, seed {r['seed']}, {r['frames']} frames in {r['chunks']} runs "
              f"over the drive, x {r['repeats']} repeats, {r['cpu']}; baseline = real time, "
              f"{r['baseline_fps']:.0f} FPS",
-             f"machine: {r['machine']}; {r['date']}",
+             f"machine: {r['machine']}; {r['date']}"
+             + (f"; load average {r['loadavg_1min'][0]:.2f} -> {r['loadavg_1min'][1]:.2f}"
+                if "loadavg_1min" in r else ""),
              f"{'size':<9} {'render ms':>10} {'render fps':>11} {'x real time':>12} "
              f"{'jpeg ms':>8} {'x incl jpeg':>12} {'(wall fps)':>11}", "-" * 79]
     for size, row in r["rows"].items():
@@ -170,6 +183,14 @@ def table(r: dict) -> str:
                          f"({row['baseline_realtime_ratio']:.1f}x real time) -> "
                          f"{row['render_ms_cpu']:.2f} ms: {row['speedup_vs_baseline']:.2f}x "
                          f"faster; byte-identical: {row['identical_to_baseline']}")
+    lines += ["-" * 79, "targets (render alone, CPU time, one core):"]
+    for size, row in r["rows"].items():
+        if "target_ratio" in row:
+            verdict = "met" if row["target_met"] else (
+                f"NOT met: {row['render_ms_cpu'] / row['target_ms_cpu']:.2f}x too slow")
+            lines.append(f"{size:<9} >= {row['target_ratio']:.0f}x real time "
+                         f"(<= {row['target_ms_cpu']:.2f} ms/frame): "
+                         f"{row['realtime_ratio']:.1f}x, {verdict}")
     g = r["generate"]
     lines += ["-" * 79,
               f"sim generate 640x480, {g['sim_s']:.0f} s of drive: {g['frames']} frames in "
