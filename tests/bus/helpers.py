@@ -42,3 +42,24 @@ def candump_frames(path):
             stamp, channel, frame = line.split()
             can_id, data = frame.split("#")
             yield float(stamp[1:-1]), channel, int(can_id, 16), bytes.fromhex(data)
+
+
+def cantools_decode(db, frames):
+    """cantools' own decode of ``frames`` (time, channel, ID, payload), the reference side of a
+    comparison: the (t, channel, message, values) of every decodable frame of a message ``db``
+    knows, and the payloads of those it refuses (``DecodeError``), by message name."""
+    import cantools
+
+    expected, undecodable = [], {}
+    for t, channel, can_id, data in frames:
+        try:
+            message = db.get_message_by_frame_id(can_id)
+        except KeyError:
+            continue
+        try:
+            values = db.decode_message(can_id, data, decode_choices=False)
+        except cantools.database.DecodeError:
+            undecodable.setdefault(message.name, []).append(data)
+            continue
+        expected.append((t, channel, message.name, values))
+    return expected, undecodable

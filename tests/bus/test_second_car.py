@@ -22,7 +22,7 @@ from invehicle.bus.inspect import inspect_dbc
 from invehicle.bus.validate import DecodedFrame, FrameValidator, Rejection
 from invehicle.paths import project_root
 
-from .helpers import candump_frames
+from .helpers import candump_frames, cantools_decode
 from .test_cli import invehicle
 
 FIXTURE = project_root() / "tests" / "fixtures" / "civic2016"
@@ -75,18 +75,8 @@ def test_the_log_is_what_its_readme_says(by_message):
 
 def test_decode_dbc_equals_cantools_value_for_value(decoded, reference, by_message):
     records, stats, stderr = decoded
-    expected, undecodable = [], Counter()
-    for t, channel, can_id, data in candump_frames(LOG):
-        try:
-            message = reference.get_message_by_frame_id(can_id)
-        except KeyError:
-            continue
-        try:
-            values = reference.decode_message(can_id, data, decode_choices=False)
-        except cantools.database.DecodeError:
-            undecodable[message.name] += 1
-            continue
-        expected.append((t, channel, message.name, values))
+    expected, refused = cantools_decode(reference, candump_frames(LOG))
+    undecodable = {name: len(payloads) for name, payloads in refused.items()}
     got = [(r["t"], r["channel"], r["message"], r["signals"]) for r in records]
     assert len(got) == len(expected) == KNOWN - sum(UNDECODABLE.values())
     assert [g for g, e in zip(got, expected, strict=True) if g != e] == []

@@ -21,7 +21,7 @@ from invehicle.bus.inspect import inspect_dbc
 from invehicle.bus.validate import DecodedFrame, FrameValidator, Rejection
 from invehicle.paths import project_root
 
-from .helpers import candump_frames
+from .helpers import candump_frames, cantools_decode
 from .test_cli import invehicle
 
 FIXTURE = project_root() / "tests" / "fixtures" / "subaru_motec"
@@ -101,19 +101,11 @@ def test_decode_dbc_equals_cantools_value_for_value(decoded, frames, databases):
     name, records, stats, stderr = decoded
     db = databases[name]
     _path, _messages, known, unknown = DBCS[name]
-    expected, undecodable = [], Counter()
-    for t, channel, can_id, data in frames:
-        try:
-            message = db.get_message_by_frame_id(can_id)
-        except KeyError:
-            continue
-        try:
-            values = db.decode_message(can_id, data, decode_choices=False)
-        except cantools.database.DecodeError:  # "Wrong data size": the car sends it shorter
-            assert len(data) < message.length, (message.name, data.hex())
-            undecodable[message.name] += 1
-            continue
-        expected.append((t, channel, message.name, values))
+    expected, refused = cantools_decode(db, frames)
+    for message_name, payloads in refused.items():  # "Wrong data size": the car sends it shorter
+        length = db.get_message_by_name(message_name).length
+        assert all(len(data) < length for data in payloads), message_name
+    undecodable = {name: len(payloads) for name, payloads in refused.items()}
     short = SHORT if name == "opendbc" else {}
     assert dict(undecodable) == short
     got = [(r["t"], r["channel"], r["message"], r["signals"]) for r in records]
