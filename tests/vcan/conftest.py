@@ -16,11 +16,11 @@ The VM starts in the background as soon as collection has picked the group, so i
 emulated CPU overlap the host's own tests (``INVEHICLE_VCAN_VM_BACKGROUND=0`` starts it only when
 the first vcan test is reached, after the host's tests, as before). The VM runs at the lowest
 CPU priority (``nice`` 19, ``INVEHICLE_VCAN_VM_NICE``), so it takes only what the host's own
-tests leave idle. A session that ends early
-(``-x``, Ctrl-C) stops the VM. Knobs: ``INVEHICLE_VCAN_VM_TIMEOUT`` (s, default 1800) bounds the
-whole VM group: past it the VM is killed and every test without a result fails saying so; ``INVEHICLE_VCAN_TEST_TIMEOUT``
-(s, default 600) is the per-test timeout inside the guest; ``INVEHICLE_VCAN_IFACE`` names
-another interface than vcan0.
+tests leave idle; the guest's waits for its processes stretch with it (``helpers.patience_s``).
+A session that ends early (``-x``, Ctrl-C) stops the VM. Knobs: ``INVEHICLE_VCAN_VM_TIMEOUT``
+(s, default 2700) bounds the whole VM group: past it the VM is killed and every test without a
+result fails saying so; ``INVEHICLE_VCAN_TEST_TIMEOUT`` (s, default 900) is the per-test timeout
+inside the guest; ``INVEHICLE_VCAN_IFACE`` names another interface than vcan0.
 
 The session folder (``.pytest_vcan/session-<pid>/``, git-ignored) holds the inputs built on the
 host (:mod:`.assets`), the guest's reports, its temporary files and its full output
@@ -44,7 +44,8 @@ import pytest
 from _pytest.reports import TestReport
 
 from .assets import BUILDERS, AssetUnavailable, build
-from .loop import DEADLINE_ENV, ClosedLoop, checkpoint
+from .helpers import DEADLINE_ENV, TEST_TIMEOUT_S
+from .loop import ClosedLoop, checkpoint
 
 IFACE = os.environ.get("INVEHICLE_VCAN_IFACE", "vcan0")
 LOOP_IFACE = os.environ.get("INVEHICLE_VCAN_LOOP_IFACE", "vcan1")  # the closed loop's own bus
@@ -55,8 +56,7 @@ SESSION_ENV = "INVEHICLE_VCAN_SESSION"
 # Backstops against a hung VM or test, not timing requirements: the emulated guest runs as
 # slowly as the host's load makes it (the group took 730-920 s at host load 3-8 and 1,330 s
 # with two busy loops on the 2-core host, past the earlier 900 s), so they are set well above.
-VM_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_VM_TIMEOUT", "1800"))
-TEST_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_TEST_TIMEOUT", "600"))
+VM_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_VM_TIMEOUT", "2700"))
 IN_GUEST = os.environ.get("VCANVM_GUEST") == "1"
 # Why in the background by default: the group is 5-13 min of emulated CPU that waits on nothing
 # the host's tests do, and run after them it made the suite 17-28 min on the 2-core machine.

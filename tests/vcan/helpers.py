@@ -28,9 +28,17 @@ __all__ = ["raw_sockets", "Proc", "spawn", "start_listening", "invehicle", "run"
            "frame_keys", "first_mismatch", "timing", "timing_text", "SOCKET_WAIT_S",
            "CLOCK_EPS_S", "replay_summary", "check_player_timing", "check_within_lifetime",
            "Ticks", "commander_ticks", "check_commander_gaps", "cantools_line",
-           "cantools_signals"]
+           "cantools_signals", "DEADLINE_ENV", "TEST_TIMEOUT_S", "patience_s"]
 
-SOCKET_WAIT_S = 180.0  # a Python CLI starts in 5-30 s in the emulated guest, depending on load
+# A Python CLI starts in 5-30 s in the emulated guest on a quiet host; with the VM at nice 19
+# beside the host's own tests it took more than 180 s on CI (2026-12-17, three CLIs started
+# together). SOCKET_WAIT_S is the least wait; patience_s() stretches it as far as the guest
+# test's own timeout and the group's deadline allow, since slowness is the host's load, not a
+# defect. A process that dies is reported at once.
+SOCKET_WAIT_S = 180.0
+DEADLINE_ENV = "INVEHICLE_VCAN_DEADLINE"  # Unix epoch when the VM is killed, set by conftest
+TEST_TIMEOUT_S = int(os.environ.get("INVEHICLE_VCAN_TEST_TIMEOUT", "900"))  # per guest test
+_RESERVE_S = 240.0  # what the group's later tests need after a wait, at least
 _RCVLISTS = Path("/proc/net/can")
 # Slack between two readings of the guest's clocks taken on either side of one system call (a
 # kernel receive timestamp, CLOCK_REALTIME, and a process's own clock around the send), and for
@@ -38,6 +46,17 @@ _RCVLISTS = Path("/proc/net/can")
 # otherwise judged only against what the same run measured (see check_player_timing and
 # check_commander_gaps); the absolute figures are reported, and docs/vcan.md lists them.
 CLOCK_EPS_S = 0.002
+
+
+def patience_s(least: float) -> float:
+    """How long a guest test may wait for a process to start or finish: ``least`` s, or more
+    while the test's own timeout and the VM group's deadline leave room (a backstop against a
+    hang, not a speed requirement)."""
+    longest = 0.75 * TEST_TIMEOUT_S
+    deadline = os.environ.get(DEADLINE_ENV)
+    if deadline:
+        longest = min(longest, float(deadline) - time.time() - _RESERVE_S)
+    return max(least, longest)
 
 
 def raw_sockets(iface: str) -> set[str]:
@@ -126,16 +145,20 @@ def start_listening(procs: Sequence[tuple[str, list[str]]], iface: str,
     """
     before = raw_sockets(iface)
     started = [spawn(name, cmd, folder) for name, cmd in procs]
-    deadline = time.monotonic() + SOCKET_WAIT_S
+    wait = patience_s(SOCKET_WAIT_S)
+    t0 = time.monotonic()
+    deadline = t0 + wait
     while len(raw_sockets(iface) - before) < len(started):
         dead = [p for p in started if p.popen.poll() is not None]
         if dead or time.monotonic() > deadline:
             for p in started:
                 p.stop()
             what = (f"{dead[0].name} exited {dead[0].popen.returncode}: {dead[0].err()[-2000:]}"
-                    if dead else f"not listening on {iface} after {SOCKET_WAIT_S:.0f} s")
+                    if dead else f"not listening on {iface} after {wait:.0f} s")
             raise AssertionError(f"starting {[p.name for p in started]}: {what}")
         time.sleep(0.1)
+    print(f"{[p.name for p in started]} listening on {iface} after "
+          f"{time.monotonic() - t0:.1f} s (waited up to {wait:.0f} s)")
     return started
 
 

@@ -27,9 +27,9 @@ from pathlib import Path
 
 from invehicle.paths import dbc_dir, models_dir
 
-from .helpers import Proc, invehicle, raw_sockets, spawn
+from .helpers import DEADLINE_ENV, Proc, invehicle, raw_sockets, spawn
 
-__all__ = ["ClosedLoop", "RUN_S", "checkpoint", "CMD_ID", "DEADLINE_ENV"]
+__all__ = ["ClosedLoop", "RUN_S", "checkpoint", "CMD_ID"]
 
 RUN_S = 12.0  # seconds of loop after the runtime reports its run folder
 # The runtime's start-up in the emulated guest (torch, the model, the bus) took 80-250 s, and
@@ -38,7 +38,6 @@ RUN_S = 12.0  # seconds of loop after the runtime reports its run folder
 # need after it; READY_S is the least wait, and the wait where no deadline is known.
 READY_S = 420.0
 AFTER_S = 120.0  # the loop's RUN_S, stopping it, and the closed-loop test's own checks
-DEADLINE_ENV = "INVEHICLE_VCAN_DEADLINE"  # Unix epoch, set by conftest for the VM group
 CMD_ID = 0x210  # SteerCmd
 _NO_PLOT = ("import runpy, sys; sys.modules['matplotlib'] = None; "
             "runpy.run_module('cantools', run_name='__main__', alter_sys=True)")

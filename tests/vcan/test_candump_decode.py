@@ -18,7 +18,7 @@ import pytest
 from invehicle.bus.codec import FrameEncoder
 from invehicle.vehicle.profile import load_profile
 
-from .helpers import invehicle, run, start_listening
+from .helpers import invehicle, patience_s, run, start_listening
 
 pytestmark = pytest.mark.vcan
 
@@ -50,11 +50,12 @@ def test_candump_captures_of_vcan0_decode_with_the_dbw_profile(vcan_iface, tmp_p
         ("capture_ta.txt", ["candump", "-ta", "-n", str(N), vcan_iface]),
         ("capture_ta_x.txt", ["candump", "-ta", "-x", "-n", str(N), vcan_iface]),
     ], vcan_iface, tmp_path)
-    run(["canplayer", "-I", str(sent), f"{vcan_iface}=can0"], timeout=120)
+    run(["canplayer", "-I", str(sent), f"{vcan_iface}=can0"], timeout=patience_s(120))
     for proc in captures:
-        assert proc.wait(timeout=120) == 0, proc.err()
+        assert proc.wait(timeout=patience_s(120)) == 0, proc.err()
     for proc in captures:
-        decoded = run(invehicle("decode", str(proc.stdout), "--vehicle", "dbw"), timeout=300)
+        decoded = run(invehicle("decode", str(proc.stdout), "--vehicle", "dbw"),
+                      timeout=patience_s(300))
         got = [round(math.degrees(json.loads(line)["value"]), 1)
                for line in decoded.stdout.splitlines() if json.loads(line)["field"] == "angle"]
         assert got == angles, (proc.name, decoded.stderr)

@@ -36,6 +36,7 @@ from .helpers import (
     check_within_lifetime,
     first_mismatch,
     invehicle,
+    patience_s,
     read_frames,
     run,
     spawn,
@@ -99,10 +100,10 @@ def playback(vcan_iface, sim_drive, tmp_path_factory) -> Playback:
         ], vcan_iface, folder)
         started += [candump, dump, recorder]
         start = time.monotonic()
-        run(["canplayer", "-I", str(log), f"{vcan_iface}=can0"], timeout=300)
+        run(["canplayer", "-I", str(log), f"{vcan_iface}=can0"], timeout=patience_s(300))
         canplayer_s = time.monotonic() - start
         for proc in (candump, dump, recorder):
-            assert proc.wait(timeout=300) == 0, f"{proc.name}: {proc.err()[-2000:]}"
+            assert proc.wait(timeout=patience_s(300)) == 0, f"{proc.name}: {proc.err()[-2000:]}"
         behind = time.monotonic() - start - canplayer_s  # how long the readers took to catch up
         cantools.feed(record.read_bytes())  # invehicle's recording -> cantools
         readers = {
@@ -164,8 +165,9 @@ def test_invehicle_record_equals_candump_to_the_microsecond(playback):
 def test_log2asc_and_asc2log_read_invehicle_files_and_invehicle_reads_theirs(playback, vcan_iface):
     """can-utils converts invehicle's recording to ASC and back; invehicle reads both."""
     asc, back = playback.folder / "record.asc", playback.folder / "back.log"
-    run(["log2asc", "-I", str(playback.record), "-O", str(asc), vcan_iface], timeout=120)
-    run(["asc2log", "-I", str(asc), "-O", str(back)], timeout=120)
+    run(["log2asc", "-I", str(playback.record), "-O", str(asc), vcan_iface],
+        timeout=patience_s(120))
+    run(["asc2log", "-I", str(asc), "-O", str(back)], timeout=patience_s(120))
     recorded = read_frames(playback.record)
     for path in (asc, back):
         frames = read_frames(path)
@@ -191,7 +193,7 @@ def _dump_signals(line: str) -> tuple[str, dict[str, float]]:
 def test_cantools_decodes_the_invehicle_recording_like_invehicle_dump(playback):
     """invehicle -> cantools: ``python -m cantools decode dbc/dbw.dbc`` on our .log file."""
     proc = playback.file_readers["cantools"]
-    assert proc.wait(timeout=300) == 0, proc.err()
+    assert proc.wait(timeout=patience_s(300)) == 0, proc.err()
     decoded = [cantools_line(line) for line in proc.out().splitlines()]
     assert len(decoded) == len(playback.sent) and all(decoded), proc.out()[:500]
     live = [_dump_signals(line) for line in playback.dump.out().splitlines()]
@@ -205,7 +207,7 @@ def test_cantools_decodes_the_invehicle_recording_like_invehicle_dump(playback):
 def test_invehicle_decode_reads_the_candump_capture_like_the_original(playback, vcan_iface):
     """can-utils -> invehicle: ``invehicle decode`` of candump's file = decode of the drive."""
     proc = playback.file_readers["decode"]
-    assert proc.wait(timeout=300) == 0, proc.err()
+    assert proc.wait(timeout=patience_s(300)) == 0, proc.err()
     stats = json.loads((playback.folder / "decode.stats.json").read_text())
     records = [json.loads(line) for line in
                (playback.folder / "decode.jsonl").read_text().splitlines()]
