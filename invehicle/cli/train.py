@@ -86,6 +86,10 @@ def add_subparser(subparsers) -> None:
                    help="time chunks per sequence, each with its own held-out tail")
     g.add_argument("--val-data", action="append", default=[], metavar="SPEC",
                    help="validate on separate data instead of a split")
+    g.add_argument("--test-fraction", type=fraction, default=0.0,
+                   help="three parts of the data's timeline: train | the next --val-fraction "
+                        "(validation) | the last --test-fraction (test, never read by "
+                        "training or epoch choice); default 0: no test part")
     g = p.add_argument_group("the paper's data reductions and augmentation")
     g.add_argument("--input-size", type=_size, metavar="WxH", help="network input size")
     g.add_argument("--crop-top", type=_crop, help="fraction of the image height removed on top")
@@ -196,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
                        ablation=args.ablation, feedback=args.feedback,
                        overrides=_overrides(args), val_fraction=args.val_fraction,
                        val_chunks=args.val_chunks, val_data=args.val_data,
+                       test_fraction=args.test_fraction,
                        temporal_subsample=args.temporal_subsample,
                        salient_deg=args.salient_deg, salient_neighbours=args.salient_neighbours,
                        recipe=recipe, resume=resume, init=args.init)

@@ -20,8 +20,8 @@ import numpy as np
 
 from ..errors import DataError
 
-__all__ = ["Sequence", "ClipBatch", "SOURCES", "load_data", "split_sequences", "select_frames",
-           "temporal_subsample", "salient_only", "mirrored", "clip_streams", "split_at_gaps"]
+__all__ = ["Sequence", "ClipBatch", "SOURCES", "load_data", "split_sequences", "split_timeline",
+           "select_frames", "temporal_subsample", "salient_only", "mirrored", "clip_streams", "split_at_gaps"]
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +145,36 @@ def split_sequences(seqs: list[Sequence], val_fraction: float, chunks: int = 1
             if b > cut:
                 val.append(seq.part(cut, b, f"[{i}]val" if chunks > 1 else ":val"))
     return train, val
+
+
+def split_timeline(seqs: list[Sequence], fractions: tuple[float, ...],
+                   suffixes: tuple[str, ...]) -> list[list[Sequence]]:
+    """Cut the data's whole timeline into consecutive parts holding ``fractions`` of its frames.
+
+    Unlike :func:`split_sequences`, which holds out the end of every sequence, each part here
+    is one block of time across all sequences (ordered by their first frame), so a later part
+    lies wholly after an earlier one: a test part at the end of a drive is never interleaved
+    with training frames. A sequence that straddles a cut is split there; ``suffixes`` name
+    the pieces (``""`` for the first part keeps training names unchanged).
+    """
+    if len(fractions) != len(suffixes) or not fractions:
+        raise DataError("timeline split: one suffix per part")
+    if any(f < 0 for f in fractions) or abs(sum(fractions) - 1.0) > 1e-9 or fractions[0] <= 0:
+        raise DataError(f"timeline split: fractions {fractions} must be >= 0, sum to 1, and "
+                        "leave frames in the first part")
+    ordered = sorted(seqs, key=lambda s: int(s.times_ns[0]) if len(s) else 0)
+    total = sum(len(s) for s in ordered)
+    bounds = [int(round(total * c)) for c in np.cumsum(fractions)[:-1]] + [total]
+    parts: list[list[Sequence]] = [[] for _ in fractions]
+    start = 0  # global index of the current sequence's first frame
+    for seq in ordered:
+        for k, hi_global in enumerate(bounds):
+            a = max(0, (bounds[k - 1] if k else 0) - start)
+            b = min(len(seq), hi_global - start)
+            if b > a:
+                parts[k].append(seq.part(a, b, suffixes[k]))
+        start += len(seq)
+    return parts
 
 
 def select_frames(seqs: list[Sequence], start: int | None, stop: int | None) -> list[Sequence]:

@@ -30,14 +30,15 @@ def rows_to_json(rows: Seq[EvalRow], **meta: Any) -> dict[str, Any]:
                                 "note": r.note} for r in rows]}
 
 
-def rows_to_markdown(rows: Seq[EvalRow], extra: dict[str, dict[str, str]] | None = None
-                     ) -> str:
-    """One row per model; ``extra[name]`` adds columns (e.g. last-epoch RMSE, parameters)."""
+def rows_to_markdown(rows: Seq[EvalRow], extra: dict[str, dict[str, str]] | None = None,
+                     label: str = "angle RMSE (rad)") -> str:
+    """One row per model; ``extra[name]`` adds columns (e.g. last-epoch RMSE, parameters), in
+    the order they first appear."""
     extra = extra or {}
-    extra_cols = sorted({k for cols in extra.values() for k in cols})
+    extra_cols = list(dict.fromkeys(k for cols in extra.values() for k in cols))
     show_speed = any(r.rmse_speed is not None for r in rows)
     show_torque = any(r.rmse_torque is not None for r in rows)
-    head = ["model", "angle RMSE (rad)"] + (["speed RMSE (m/s)"] if show_speed else []) + \
+    head = ["model", label] + (["speed RMSE (m/s)"] if show_speed else []) + \
         (["torque RMSE"] if show_torque else []) + extra_cols + ["frames", "note"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:

@@ -4,12 +4,15 @@
     nice python -m invehicle.train.results sim --train 'drive:runs/sim/train_*' \\
         --test drive:runs/sim/test [--release]
 
-``hmb3``: train on the first 55% of ../shared/data/udacity-hmb3 and validate on the rest (the
-best epoch is kept on the validation part, as in the paper's recipe; the last-epoch RMSE is
-shown too, so the effect of that choice is visible). Autoregressive feedback only.
+``hmb3``: three fixed parts of ../shared/data/udacity-hmb3's timeline (:data:`HMB3_PARTS`):
+train on the first, choose each model's epoch on the second (validation), and report the third
+(test), which nothing chose. Autoregressive feedback only.
 ``sim``: train on synthetic drives (measured feedback, validation on held-out time chunks of the
 training drives) and test on a drive generated with a different seed; Hold is then a fair
 baseline (the model gets the same previous measured angle).
+
+Both tables give the test figure with the validation figure beside it, so the optimism of
+choosing on validation is visible.
 
 Each run trains PilotNet, Deep Steering and its three ablations with one recipe per kind,
 evaluates all of them plus Zero/Mean/Hold on the same frames, writes its section of
@@ -44,10 +47,10 @@ from .cards import write_card
 from .evaluate import EvalRow, ModelUnderTest, evaluate
 from .loop import TrainConfig
 from .report import plot_angle_curve, plot_losses, rows_to_markdown
-from .session import TrainRequest, cached_data, load_split, train
+from .session import TrainRequest, cached_data, load_split, load_test_part, train
 from .summary import machine
 
-__all__ = ["Entry", "HMB3_ENTRIES", "run_suite", "main"]
+__all__ = ["Entry", "HMB3_ENTRIES", "HMB3_PARTS", "run_suite", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -71,12 +74,23 @@ class Entry:
     release: str | None = None   # file name in models/ when --release
 
 
+# train | validation | test, as fractions of the shared frames' timeline, fixed here. How
+# chosen: the training part is the first 55%, the frames every earlier release trained on, so
+# training figures stay comparable; the earlier validation part (the last 45%) is halved by
+# time, without looking at its labels: the first half chooses epochs and recipes, the second
+# is the test part, read once per released model. The earlier releases chose their epochs on
+# frames that include today's test part, so their figures on it are not results.
+HMB3_PARTS = (0.55, 0.225, 0.225)
+
 HMB3_NOTES = [
-    "Validation part = the last 45% of the shared frames (1,769 frames, 88 s), never trained "
-    "on; the best epoch of each model was chosen on it (the paper's recipe); the 'val RMSE' "
-    "column gives the best and the last epoch's, so the effect of that choice is visible. Deep Steering runs autoregressively: it "
-    "never sees a true angle. Hold uses the previous TRUE angle, an oracle no camera-only "
-    "model has.",
+    "Parts of the shared frames' timeline, fixed in code (invehicle/train/results.py "
+    "HMB3_PARTS): train = the first 55% (the frames the earlier releases trained on), "
+    "validation = the next 22.5%, test = the last 22.5%, each one block of time. Every "
+    "model's best epoch was chosen on validation (the paper's recipe); 'val RMSE best / "
+    "last epoch' shows what that choice gained there. The test columns are the results; the "
+    "validation columns are beside them so that the optimism of selection is visible. Deep "
+    "Steering runs autoregressively: it never sees a true angle. Hold uses the previous TRUE "
+    "angle, an oracle no camera-only model has.",
 ]
 SIM_NOTES = [
     "Training: four generated drives of 3 minutes (seeds 101-104, 320x240), validation (the "
@@ -167,17 +181,24 @@ def _train_all(entries: list[Entry], base: TrainRequest, out: Path, epochs: int 
     return done
 
 
-def _evaluate(trained: list[Trained], data: list[str], base: TrainRequest, hold_oracle: bool
-              ) -> tuple[list[EvalRow], dict[str, list[np.ndarray]], list]:
-    """All trained models + baselines on the held-out frames (each through its own preprocessing)."""
+def _held_out(part: str, test: list[str], base: TrainRequest, entry: Entry, model) -> list:
+    """The ``part`` ("val" or "test") frames as ``model`` reads them: the test data given, or
+    the test part of the request's three-part split; the validation part of its split."""
+    req = replace(base, model=entry.model)
+    if part == "val":
+        return load_split(req, model)[1]
+    return cached_data(test, _pre(model)) if test else load_test_part(req, model)
+
+
+def _evaluate(trained: list[Trained], test: list[str], base: TrainRequest, hold_oracle: bool,
+              part: str) -> tuple[list[EvalRow], dict[str, list[np.ndarray]], list]:
+    """All trained models + baselines on one held-out part (each through its own
+    preprocessing)."""
     runs = []
     for t in trained:
         model, ckpt = load_model(t.ckpt)
         mode = ckpt.feedback_mode if ckpt.kind != "pilotnet" else "none"
-        if data:  # a separate test set
-            seqs = cached_data(data, _pre(model))
-        else:     # the validation part of the training data's split
-            seqs = load_split(replace(base, model=t.entry.model), model)[1]
+        seqs = _held_out(part, test, base, t.entry, model)
         runs.append((ModelUnderTest(t.entry.name, model, ckpt.norm, mode), seqs))
     train_mean = runs[0][0].norm.mean
     rows, preds = evaluate(runs, train_mean, hold_oracle)
@@ -191,17 +212,34 @@ def _pre(model):
     return preprocess_of(model)
 
 
-def _section(key: str, title: str, rows: list[EvalRow], trained: list[Trained], command: str,
-             notes: list[str]) -> str:
-    extra = {t.entry.name: {
-        "params": f"{t.params / 1e6:.2f}M",
-        "val RMSE best / last epoch": f"{t.summary['best_val_rmse']:.4f} / {_last_rmse(t)}",
-        "best epoch": f"{t.summary['best_epoch']}/{t.summary['epochs']}",
-        "train time": f"{t.seconds / 60:.1f} min"} for t in trained}
+def _x_zero(rows: list[EvalRow]) -> dict[str, str]:
+    zero = next((r.rmse for r in rows if r.name == "Zero"), None)
+    return {r.name: f"{r.rmse / zero:.2f}" if r.rmse is not None and zero else ""
+            for r in rows}
+
+
+def _section(key: str, title: str, rows: list[EvalRow], val_rows: list[EvalRow],
+             trained: list[Trained], command: str, notes: list[str]) -> str:
+    """The suite's table: the test part's figures first, the validation part's beside them."""
+    test_x, val_x = _x_zero(rows), _x_zero(val_rows)
+    val = {r.name: r for r in val_rows}
+    extra: dict[str, dict[str, str]] = {
+        r.name: {"test x Zero": test_x[r.name],
+                 "validation RMSE": _fmt_rmse(val[r.name].rmse) if r.name in val else "",
+                 "validation x Zero": val_x.get(r.name, "")} for r in rows}
+    for t in trained:
+        extra[t.entry.name].update({
+            "best epoch (on validation)": f"{t.summary['best_epoch']}/{t.summary['epochs']}",
+            "val RMSE best / last epoch": f"{t.summary['best_val_rmse']:.4f} / {_last_rmse(t)}",
+            "params": f"{t.params / 1e6:.2f}M",
+            "train time": f"{t.seconds / 60:.1f} min"})
+    frames = f"Frames: test {rows[0].frames}, validation {val_rows[0].frames}." if rows and \
+        val_rows else ""
     lines = [f"## {title}", "",
              f"Made {_dt.date.today().isoformat()} on {machine()} (no GPU), under nice, by:", "",
-             "```sh", command, "```", "", rows_to_markdown(rows, extra), *notes, "",
-             *_comparisons(rows, [t.entry.name for t in trained]), "",
+             "```sh", command, "```", "",
+             rows_to_markdown(rows, extra, label="test angle RMSE (rad)"), frames, "", *notes,
+             "", *_comparisons(rows, [t.entry.name for t in trained], val_rows), "",
              "Train times are wall-clock with two entries training in parallel (one torch "
              "thread each) on a 2-core machine shared with other jobs.", "",
              f"![angle curve](results_{key}.png)", "",
@@ -209,7 +247,8 @@ def _section(key: str, title: str, rows: list[EvalRow], trained: list[Trained], 
     return "\n".join(lines)
 
 
-def _comparisons(rows: list[EvalRow], trained: list[str]) -> list[str]:
+def _comparisons(rows: list[EvalRow], trained: list[str], val_rows: list[EvalRow] = ()
+                 ) -> list[str]:
     """Sentences computed from the table (so they stay true when the numbers change)."""
     by = {r.name: r.rmse for r in rows if r.rmse is not None}
     out = []
@@ -218,13 +257,21 @@ def _comparisons(rows: list[EvalRow], trained: list[str]) -> list[str]:
         for other in ("PilotNet", "Zero", "Hold"):
             if other in by:
                 verdict = "below" if ds < by[other] else "not below"
-                out.append(f"deep_steering's angle RMSE is {ds / by[other]:.2f}x {other}'s "
-                           f"({verdict}).")
+                out.append(f"On test, deep_steering's angle RMSE is {ds / by[other]:.2f}x "
+                           f"{other}'s ({verdict}).")
+        val = {r.name: r.rmse for r in val_rows if r.rmse is not None}
+        if val.get("deep_steering") and val.get("Zero") and by.get("Zero"):
+            out.append(f"Its x Zero is {val['deep_steering'] / val['Zero']:.2f} on validation, "
+                       f"where its epoch was chosen, and {ds / by['Zero']:.2f} on test.")
     named = [n for n in trained if n in by]
     if named:
         best = min(named, key=by.__getitem__)
         out.append(f"Lowest RMSE among the trained models: {best} ({by[best]:.4f} rad).")
     return [" ".join(out)] if out else []
+
+
+def _fmt_rmse(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4f}"
 
 
 def _last_rmse(t: Trained) -> str:
@@ -264,11 +311,12 @@ def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], te
     """Train ``entries``, evaluate them (on ``test`` or the split's validation part), document."""
     trained = _train_all(entries, base, out, epochs, jobs, reuse)
     hold_oracle = base.feedback != "measured"
-    rows, preds, seqs = _evaluate(trained, test, base, hold_oracle)
+    val_rows = _evaluate(trained, test, base, hold_oracle, "val")[0]
+    rows, preds, seqs = _evaluate(trained, test, base, hold_oracle, "test")
     fig = doc.parent / f"results_{key}.png"
     shown = [t.entry.name for t in trained if t.entry.ablation is None]
-    _figure(fig, preds, seqs, shown, f"{title}: held-out frames")
-    write_section(doc, key, _section(key, title, rows, trained, command, notes))
+    _figure(fig, preds, seqs, shown, f"{title}: test frames")
+    write_section(doc, key, _section(key, title, rows, val_rows, trained, command, notes))
     for t in trained:
         if t.entry.name == "deep_steering":
             plot_losses(t.ckpt.parent / "log.csv", doc.parent / f"loss_{key}.png")
@@ -291,8 +339,7 @@ def _saliency_figure(ckpt: Path, test: list[str], base: TrainRequest, path: Path
     from .overlays import write_overlays
 
     model, _ = load_model(ckpt)
-    seqs = cached_data(test, _pre(model)) if test else \
-        load_split(replace(base, model="deep_steering"), model)[1]
+    seqs = _held_out("test", test, base, Entry("deep_steering"), model)
     seq = max(seqs, key=len)
     start = getattr(model.config, "receptive_frames", 1)
     angle = seq.labels[start:, 2]
@@ -323,7 +370,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m invehicle.train.results",
                                 description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="suite", required=True)
-    h = sub.add_parser("hmb3", help="HMB_3: first 55%% train, the rest validation")
+    h = sub.add_parser("hmb3", help="HMB_3: train | validation | test = 55 | 22.5 | 22.5%% "
+                                    "of the timeline")
     h.add_argument("--data", type=Path, default=shared_data_dir() / "udacity-hmb3")
     s = sub.add_parser("sim", help="synthetic drives: train drives vs a held-out drive")
     seeds = ",".join(map(str, SIM_TRAIN_SEEDS))
@@ -356,12 +404,15 @@ def main(argv: list[str] | None = None) -> int:
         [a for a in given if a != "--reuse"])
     out = args.out or project_root() / "runs" / "results" / args.suite
     if args.suite == "hmb3":
-        entries, key, title = HMB3_ENTRIES, "hmb3", "HMB_3 (real frames), validation part"
-        base = TrainRequest(data=[f"udacity:{args.data}"], out=out, val_fraction=0.45)
+        entries, key, title = HMB3_ENTRIES, "hmb3", "HMB_3 (real frames): test part, " \
+            "validation beside it"
+        base = TrainRequest(data=[f"udacity:{args.data}"], out=out,
+                            val_fraction=HMB3_PARTS[1], test_fraction=HMB3_PARTS[2])
         test: list[str] = []
         notes = HMB3_NOTES
     else:
-        entries, key, title = SIM_ENTRIES, "sim", "Synthetic drives, held-out drive"
+        entries, key, title = SIM_ENTRIES, "sim", "Synthetic drives: held-out drive, " \
+            "validation beside it"
         train_specs, test = _sim_drives(args.drives)
         base = TrainRequest(data=train_specs, out=out, feedback="measured", val_fraction=0.1,
                             val_chunks=4, overrides={"delta_output": True})

@@ -16,7 +16,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..data.clips import Sequence, load_data, salient_only, split_sequences, temporal_subsample
+from ..data.clips import (
+    Sequence,
+    load_data,
+    salient_only,
+    split_sequences,
+    split_timeline,
+    temporal_subsample,
+)
 from ..errors import ConfigError, DataError, ModelError
 from ..model.checkpoint import build_model as build_checkpoint_model
 from ..model.checkpoint import load_checkpoint, provenance
@@ -29,7 +36,8 @@ from ..model.streaming import preprocess_of
 from .ddp import DDPContext
 from .loop import TrainConfig, Trainer
 
-__all__ = ["TrainRequest", "build_model", "load_split", "train", "cached_data", "RUN_FILES",
+__all__ = ["TrainRequest", "build_model", "load_split", "load_test_part", "split_description",
+           "train", "cached_data", "RUN_FILES",
            "prepare_out"]
 
 # What a training run writes into its folder (the trainer appends to the CSVs)
@@ -49,6 +57,10 @@ class TrainRequest:
     overrides: dict[str, Any] = field(default_factory=dict)   # ModelConfig fields
     val_fraction: float = 0.05
     val_chunks: int = 1
+    # > 0: a three-part protocol on the data's timeline, train | validation | test, each one
+    # block of time (clips.split_timeline); the test part is never loaded for training or for
+    # choosing epochs, only by load_test_part. val_chunks must then be 1.
+    test_fraction: float = 0.0
     val_data: list[str] = field(default_factory=list)
     temporal_subsample: int = 1
     salient_deg: float | None = None
@@ -113,6 +125,25 @@ def cached_data(specs: list[str], pre: Preprocess) -> list[Sequence]:
     return [s for spec in specs for s in _cached(spec, pre)]
 
 
+def _three_parts(req: TrainRequest, seqs: list[Sequence]) -> list[list[Sequence]]:
+    v, t = req.val_fraction, req.test_fraction
+    if req.val_data or req.val_chunks != 1 or not (0 < v and 0 < t and v + t < 1):
+        raise DataError(f"train: a test fraction ({t:g}) needs a validation fraction "
+                        f"({v:g}) of the same data, one chunk, and both together below 1")
+    return split_timeline(seqs, (1.0 - v - t, v, t), ("", ":val", ":test"))
+
+
+def split_description(req: TrainRequest) -> str:
+    """How the validation part was chosen, for the checkpoint's provenance and model cards."""
+    if req.val_data:
+        return ",".join(req.val_data)
+    if req.test_fraction > 0:
+        return (f"the next {req.val_fraction:g} of the timeline (train | val | test = "
+                f"{1 - req.val_fraction - req.test_fraction:g} | {req.val_fraction:g} | "
+                f"{req.test_fraction:g}; the test part never used for training or selection)")
+    return f"last {req.val_fraction:g} of {req.val_chunks} chunk(s)"
+
+
 def load_split(req: TrainRequest, model: torch.nn.Module
                ) -> tuple[list[Sequence], list[Sequence]]:
     """(train, val) sequences: a time split of ``data`` or separate ``val_data``."""
@@ -120,6 +151,8 @@ def load_split(req: TrainRequest, model: torch.nn.Module
     seqs = cached_data(req.data, pre)
     if req.val_data:
         train, val = seqs, cached_data(req.val_data, pre)
+    elif req.test_fraction > 0:
+        train, val, _ = _three_parts(req, seqs)
     else:
         train, val = split_sequences(seqs, req.val_fraction, req.val_chunks)
     receptive = model.config.receptive_frames
@@ -133,6 +166,13 @@ def load_split(req: TrainRequest, model: torch.nn.Module
     return train, val
 
 
+def load_test_part(req: TrainRequest, model: torch.nn.Module) -> list[Sequence]:
+    """The test part of a three-part request (read once per released model, after training)."""
+    if req.test_fraction <= 0:
+        raise DataError("eval: this request has no test part (test_fraction is 0)")
+    return _three_parts(req, cached_data(req.data, preprocess_of(model)))[2]
+
+
 def train(req: TrainRequest, ddp: DDPContext | None = None) -> dict[str, Any]:
     """Run (or resume) one training; returns the summary and where the checkpoints are."""
     torch.manual_seed(req.recipe.seed)
@@ -144,8 +184,7 @@ def train(req: TrainRequest, ddp: DDPContext | None = None) -> dict[str, Any]:
     frames = sum(len(s) for s in train_seqs)
     log.info("train: %d frames in %d sequences, validate on %d frames", frames,
              len(train_seqs), sum(len(s) for s in val_seqs))
-    prov = provenance(data=",".join(req.data), val=",".join(req.val_data) or
-                      f"last {req.val_fraction:g} of {req.val_chunks} chunk(s)",
+    prov = provenance(data=",".join(req.data), val=split_description(req),
                       train_frames=frames, seed=req.recipe.seed)
     trainer = Trainer(model, norm, train_seqs, val_seqs, req.recipe, req.out, ddp=ddp,
                       provenance=prov)

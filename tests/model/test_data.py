@@ -16,6 +16,7 @@ from invehicle.data.clips import (
     mirrored,
     salient_only,
     split_sequences,
+    split_timeline,
     temporal_subsample,
 )
 from invehicle.data.drive import write_drive_toml
@@ -105,6 +106,52 @@ def test_split_is_contiguous_in_time() -> None:
     spans = sorted((s.times_ns[0], s.times_ns[-1]) for s in train + val)
     assert all(a[1] < b[0] for a, b in zip(spans, spans[1:], strict=False))  # disjoint
     assert sum(len(s) for s in train + val) == 3930
+
+
+def test_timeline_split_makes_three_blocks_of_time_across_sequences() -> None:
+    # two sequences with a gap between them: the cuts fall on the whole timeline, so the
+    # second sequence's frames are all later than the first's, and the test part is one block
+    first = random_sequence(600, tiny_config(), seed=1)
+    second = random_sequence(400, tiny_config(), seed=2)
+    second = type(second)(second.name, second.frames, second.labels,
+                          second.times_ns + 100 * 10**9, second.camera_only)
+    train, val, test = split_timeline([second, first], (0.55, 0.225, 0.225),
+                                      ("", ":val", ":test"))
+    counts = [sum(len(s) for s in part) for part in (train, val, test)]
+    assert counts == [550, 225, 225] and sum(counts) == 1000
+    assert [s.name for s in train] == ["random1"]
+    assert [s.name for s in val] == ["random1:val", "random2:val"]   # straddles the gap
+    assert [s.name for s in test] == ["random2:test"]
+    ends = [(min(s.times_ns[0] for s in part), max(s.times_ns[-1] for s in part))
+            for part in (train, val, test)]
+    assert ends[0][1] < ends[1][0] and ends[1][1] < ends[2][0]    # disjoint, in time order
+    seen = np.concatenate([s.times_ns for part in (train, val, test) for s in part])
+    assert len(np.unique(seen)) == 1000                             # nothing lost or repeated
+    for bad in ((0.5, 0.4), (0.0, 0.5, 0.5), (0.6, 0.3, 0.2), (1.1, -0.05, -0.05)):
+        with pytest.raises(DataError, match="timeline split"):
+            split_timeline([first], bad, ("",) * len(bad))
+
+
+def test_a_three_part_request_never_trains_or_selects_on_its_test_part(monkeypatch) -> None:
+    import invehicle.train.session as session
+
+    seq = random_sequence(400, tiny_config(), seed=3)
+    model = type("M", (), {"config": tiny_config()})()
+    monkeypatch.setattr(session, "cached_data", lambda specs, pre: [seq])  # no files read
+    monkeypatch.setattr(session, "preprocess_of", lambda m: PRE)
+    req = session.TrainRequest(data=["x"], out=Path("unused"), val_fraction=0.25,
+                               test_fraction=0.25)
+    train, val = session.load_split(req, model)
+    test = session.load_test_part(req, model)
+    assert [len(s) for s in train] == [200] and [len(s) for s in val] == [100]
+    assert [len(s) for s in test] == [100]
+    assert test[0].times_ns[0] > val[0].times_ns[-1] > train[0].times_ns[-1]
+    assert "the test part never used" in session.split_description(req)
+    with pytest.raises(DataError, match="needs a validation fraction"):
+        session.load_split(session.TrainRequest(data=["x"], out=Path("u"), val_fraction=0.5,
+                                                test_fraction=0.5), model)
+    with pytest.raises(DataError, match="no test part"):
+        session.load_test_part(session.TrainRequest(data=["x"], out=Path("u")), model)
 
 
 def test_reductions_and_mirroring() -> None:

@@ -52,3 +52,49 @@ def test_eval_on_a_contiguous_part(name: str, start: int, stop: int, hmb3_dir: P
     assert result["feedback"] in ("autoregressive", "none")   # never fed the true angle
     assert "oracle" in rows["Hold"]["note"]
     assert rows["Zero"]["rmse_speed"] is None                  # HMB_3 has no speed labels
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_the_results_suite_reports_test_frames_no_training_or_choice_touched(
+        hmb3_dir: Path, tmp_path: Path) -> None:
+    """``python -m invehicle.train.results hmb3`` on 400 real frames, one epoch: the table's
+    test column is the last 22.5% of the timeline, its validation column the 22.5% before."""
+    from invehicle.train.results import HMB3_PARTS
+    from invehicle.train.results import main as results_main
+
+    n = 400
+    part = _copy_range(hmb3_dir, tmp_path / "part", 1000, 1000 + n)
+    doc = tmp_path / "results.md"
+    assert results_main(["hmb3", "--data", str(part), "--out", str(tmp_path / "run"),
+                         "--doc", str(doc), "--epochs", "1", "--jobs", "1",
+                         "--only", "PilotNet", "--only", "deep_steering"]) == 0
+    text = doc.read_text()
+    table = [line for line in text.splitlines() if line.startswith("| ")]
+    head = [c.strip() for c in table[0].strip("|").split("|")]
+    assert head[:2] == ["model", "test angle RMSE (rad)"]
+    assert {"test x Zero", "validation RMSE", "validation x Zero"} <= set(head)
+    rows = {cells[0]: dict(zip(head, cells, strict=True)) for cells in
+            ([c.strip() for c in line.strip("|").split("|")] for line in table[1:])}
+    assert list(rows) == ["Zero", "Mean", "PilotNet", "deep_steering", "Hold"]
+    # Zero's test RMSE, recomputed from labels.csv: the last frames of the timeline's last part
+    with (part / "labels.csv").open(newline="") as fh:
+        angles = [float(r["steering_angle"]) for r in csv.DictReader(fh)]
+    test_frames = int(rows["Zero"]["frames"])
+    test_len = n - round(n * (HMB3_PARTS[0] + HMB3_PARTS[1]))
+    assert test_frames <= test_len and test_frames >= test_len - 15
+    tail = angles[-test_frames:]
+    zero = math.sqrt(sum(a * a for a in tail) / len(tail))
+    assert float(rows["Zero"]["test angle RMSE (rad)"]) == pytest.approx(zero, abs=1e-4)
+    assert rows["Zero"]["test x Zero"] == "1.00"
+    # validation is another block of frames: Zero differs there, and is reported beside test
+    val_len = round(n * (HMB3_PARTS[0] + HMB3_PARTS[1])) - round(n * HMB3_PARTS[0])
+    line = next(t for t in text.splitlines() if t.startswith("Frames: test "))
+    assert line.startswith(f"Frames: test {test_frames}, validation ")
+    val_frames = int(line.removesuffix(".").rsplit(" ", 1)[1])
+    assert val_len - 15 <= val_frames <= val_len
+    for name in ("PilotNet", "deep_steering"):
+        assert math.isfinite(float(rows[name]["test angle RMSE (rad)"]))
+        assert math.isfinite(float(rows[name]["validation RMSE"]))
+        assert rows[name]["best epoch (on validation)"] == "1/1"
+    assert "HMB3_PARTS" in text and "on validation, where its epoch was chosen" in text
