@@ -164,7 +164,8 @@ def split_timeline(seqs: list[Sequence], fractions: tuple[float, ...],
                         "leave frames in the first part")
     ordered = sorted(seqs, key=lambda s: int(s.times_ns[0]) if len(s) else 0)
     total = sum(len(s) for s in ordered)
-    bounds = [int(round(total * c)) for c in np.cumsum(fractions)[:-1]] + [total]
+    # cuts rounded down, as split_sequences does: HMB_3's training part stays its 2,161 frames
+    bounds = [int(total * c + 1e-9) for c in np.cumsum(fractions)[:-1]] + [total]
     parts: list[list[Sequence]] = [[] for _ in fractions]
     start = 0  # global index of the current sequence's first frame
     for seq in ordered:

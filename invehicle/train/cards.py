@@ -22,8 +22,15 @@ def _fmt(v: float | None) -> str:
 
 
 def write_card(ckpt_path: Path, trained: Any, by_name: dict[str, EvalRow], rows: list[EvalRow],
-               command: str, title: str) -> Path:
-    """``ckpt_path`` with ``.md``: what it is, data, the command, its numbers, its limits."""
+               command: str, title: str, val_rows: list[EvalRow] | None = None) -> Path:
+    """``ckpt_path`` with ``.md``: what it is, data, the command, its numbers, its limits.
+
+    ``rows`` are the test figures; ``val_rows``, where given, the validation figures that
+    chose the epoch, shown beside them (never instead of them)."""
+    val = {r.name: r for r in val_rows or []}
+    head = ("| model | test angle RMSE (rad) | validation angle RMSE (rad) | frames | note |",
+            "|---|---|---|---|---|") if val else ("| model | angle RMSE (rad) | frames | note |",
+                                                  "|---|---|---|---|")
     ckpt = load_checkpoint(ckpt_path)
     row = by_name[trained.entry.name]
     cfg = ckpt.config.to_dict()
@@ -41,9 +48,10 @@ def write_card(ckpt_path: Path, trained: Any, by_name: dict[str, EvalRow], rows:
         f"Recipe: {_recipe(trained.recipe or trained.entry.recipe)}.", "",
         "## Reproduce", "", "```sh", command, "```", "",
         f"## Numbers ({title})", "",
-        "| model | angle RMSE (rad) | frames | note |", "|---|---|---|---|",
+        *head,
         *[f"| {r.name}{' (this model)' if r.name == row.name else ''} | {_fmt(r.rmse)} | "
-          f"{r.frames} | {r.note} |" for r in rows], "",
+          + (f"{_fmt(val[r.name].rmse) if r.name in val else ''} | " if val else "")
+          + f"{r.frames} | {r.note} |" for r in rows], "",
         *_input_output_config(cfg, norm,
                               "Use: `StreamingPredictor.from_checkpoint(path)` "
                               "(invehicle/model/streaming.py), `invehicle eval --checkpoint "

@@ -327,7 +327,7 @@ def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], te
                 dest = models_dir() / t.entry.release
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(t.ckpt, dest)
-                write_card(dest, t, by_name, rows, command, title)
+                write_card(dest, t, by_name, rows, command, title, val_rows)
                 if dest.name.startswith("deep_steering"):
                     _saliency_figure(dest, test, base, doc.parent / f"saliency_{key}.png")
     return rows

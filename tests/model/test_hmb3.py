@@ -81,14 +81,14 @@ def test_the_results_suite_reports_test_frames_no_training_or_choice_touched(
     with (part / "labels.csv").open(newline="") as fh:
         angles = [float(r["steering_angle"]) for r in csv.DictReader(fh)]
     test_frames = int(rows["Zero"]["frames"])
-    test_len = n - round(n * (HMB3_PARTS[0] + HMB3_PARTS[1]))
+    test_len = n - int(n * (HMB3_PARTS[0] + HMB3_PARTS[1]) + 1e-9)
     assert test_frames <= test_len and test_frames >= test_len - 15
     tail = angles[-test_frames:]
     zero = math.sqrt(sum(a * a for a in tail) / len(tail))
     assert float(rows["Zero"]["test angle RMSE (rad)"]) == pytest.approx(zero, abs=1e-4)
     assert rows["Zero"]["test x Zero"] == "1.00"
     # validation is another block of frames: Zero differs there, and is reported beside test
-    val_len = round(n * (HMB3_PARTS[0] + HMB3_PARTS[1])) - round(n * HMB3_PARTS[0])
+    val_len = int(n * (HMB3_PARTS[0] + HMB3_PARTS[1]) + 1e-9) - int(n * HMB3_PARTS[0] + 1e-9)
     line = next(t for t in text.splitlines() if t.startswith("Frames: test "))
     assert line.startswith(f"Frames: test {test_frames}, validation ")
     val_frames = int(line.removesuffix(".").rsplit(" ", 1)[1])
