@@ -31,12 +31,14 @@ def _original(seq: Sequence, index: int) -> np.ndarray:
 
 
 def frame_overlay(model: nn.Module, seq: Sequence, index: int) -> np.ndarray:
-    """Overlay for frame ``index`` of ``seq`` (using its receptive field of earlier frames)."""
+    """Overlay for frame ``index`` of ``seq``: its receptive field of earlier frames, and up to
+    one training clip of them for Deep Steering's ConvLSTM (the history a clip gives it)."""
     context = getattr(model.config, "receptive_frames", 1)
     if not context - 1 <= index < len(seq):
         raise DataError(f"saliency: frame {index} needs {context - 1} earlier frames in "
                         f"{seq.name} ({len(seq)} frames)")
-    mask = saliency_for_frame(model, seq.frames[index - context + 1:index + 1])
+    history = max(context, getattr(model.config, "clip_frames", 1)) if context > 1 else 1
+    mask = saliency_for_frame(model, seq.frames[max(0, index - history + 1):index + 1])
     return overlay(_original(seq, index), mask, preprocess_of(model))
 
 

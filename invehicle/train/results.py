@@ -315,7 +315,7 @@ def run_suite(key: str, title: str, base: TrainRequest, entries: list[Entry], te
     rows, preds, seqs = _evaluate(trained, test, base, hold_oracle, "test")
     fig = doc.parent / f"results_{key}.png"
     shown = [t.entry.name for t in trained if t.entry.ablation is None]
-    _figure(fig, preds, seqs, shown, f"{title}: test frames")
+    _figure(fig, preds, seqs, shown, f"{title.split(':')[0]}: the test frames")
     write_section(doc, key, _section(key, title, rows, val_rows, trained, command, notes))
     for t in trained:
         if t.entry.name == "deep_steering":

@@ -29,6 +29,34 @@ def test_one_deep_unit_lights_exactly_its_receptive_field() -> None:
     assert mask.max() == 1.0 and mask.min() == 0.0
 
 
+def test_a_same_padded_level_widens_the_field_by_half_its_kernel() -> None:
+    """The ConvLSTM level (k3, stride 1, "same") over a k3 s1 valid layer on 7x7: deep unit
+    (2, 2) of the 5x5 map reaches map cells 1..3, i.e. input rows and columns 1..5."""
+    shallow = torch.ones(5, 5)
+    deep = torch.zeros(5, 5)
+    deep[2, 2] = 1.0
+    mask = visual_backprop([shallow, deep], [(3, 1, 0), (3, 1, 1)], (7, 7))
+    rows, cols = np.nonzero(mask.numpy())
+    assert (rows.min(), rows.max(), cols.min(), cols.max()) == (1, 5, 1, 5)
+
+
+def test_the_convlstm_shapes_the_deep_steering_mask() -> None:
+    """Conv5 is part of the mask: changing only the ConvLSTM's weights changes it, and a model
+    without a ConvLSTM has one level fewer."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(1)
+    ds = DeepSteering(tiny_config(width=96, height=64))   # a 5x9 last map, not 1x3
+    frames = rng.integers(0, 256, (ds.config.clip_frames, 64, 96, 3), dtype=np.uint8)
+    before = saliency_for_frame(ds, frames)
+    with torch.no_grad():
+        ds.convlstm.gates.weight.normal_(0, 1.0)
+    after = saliency_for_frame(ds, frames)
+    assert np.abs(before - after).max() > 0.05
+    plain = DeepSteering(tiny_config(width=96, height=64, convlstm=False))
+    assert len(layer_geometry(plain)) == len(layer_geometry(ds)) - 1
+    assert saliency_for_frame(plain, frames).shape == (64, 96)
+
+
 def test_masks_have_the_input_size() -> None:
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
@@ -36,7 +64,7 @@ def test_masks_have_the_input_size() -> None:
     frames = rng.integers(0, 256, (ds.config.receptive_frames, 32, 48, 3), dtype=np.uint8)
     mask = saliency_for_frame(ds, frames)
     assert mask.shape == (32, 48) and 0.0 <= mask.min() and mask.max() <= 1.0
-    assert layer_geometry(ds) == [(8, 4), (3, 2), (3, 1)]
+    assert layer_geometry(ds) == [(8, 4, 0), (3, 2, 0), (3, 1, 0), (3, 1, 1)]  # + ConvLSTM
     pn = PilotNet()
     mask = saliency_for_frame(pn, rng.integers(0, 256, (1, 66, 200, 3), dtype=np.uint8))
     assert mask.shape == (66, 200) and len(layer_geometry(pn)) == 5
