@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..model.config import ABLATIONS
 from ._common import (
     add_force_option,
     fraction,
@@ -74,7 +75,9 @@ def add_subparser(subparsers) -> None:
     add_force_option(p, "an earlier run's checkpoints and logs in OUT (start over)")
     p.add_argument("--model", choices=("deep_steering", "pilotnet"), default="deep_steering")
     p.add_argument("--preset", choices=("cpu", "paper"), default="cpu")
-    p.add_argument("--ablation", choices=("no_residual", "no_feedback", "no_convlstm"))
+    p.add_argument("--ablation", choices=tuple(ABLATIONS),
+                   help="no_residual: the paper's (the skip around the first layer removed); "
+                        "deepest_scale_only: every skip but the deepest scale's removed")
     p.add_argument("--feedback", choices=("autoregressive", "measured"),
                    default="autoregressive",
                    help="test-time feedback: own predictions (camera-only data) or the "

@@ -57,7 +57,8 @@ class ModelConfig:
     lstm_hidden: int = 64
     conv_dropout: float = 0.25
     fc_dropout: float = 0.75
-    residual: bool = True
+    residual: bool = True          # False: only the deepest scale keeps its FC-128
+    first_skip: bool = True        # False: the first ST-Conv layer's FC-128 is removed
     feedback: bool = True
     convlstm: bool = True
     feedback_mode: str = "autoregressive"
@@ -168,9 +169,13 @@ PRESETS: dict[str, ModelConfig] = {
         convlstm_channels=64),
 }
 
-# Ablation name -> the switch it turns off (the paper's three ablation rows).
+# Ablation name -> the switch it turns off. The paper's three rows are no_residual (its
+# "without the residual connection": only the skip around the first layer is removed, the
+# other scales still aggregate), no_feedback and no_convlstm; deepest_scale_only, this
+# project's earlier no_residual, removes every skip but the deepest scale's.
 ABLATIONS: dict[str, dict[str, bool]] = {  # no_feedback also drops delta_output (needs it)
-    "no_residual": {"residual": False},
+    "no_residual": {"first_skip": False},
+    "deepest_scale_only": {"residual": False},
     "no_feedback": {"feedback": False, "delta_output": False},
     "no_convlstm": {"convlstm": False},
 }

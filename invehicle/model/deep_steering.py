@@ -61,13 +61,15 @@ class DeepSteering(nn.Module):
         self.convlstm = (ConvLSTMCell(in_channels, config.convlstm_channels,
                                       config.convlstm_kernel, (last_h, last_w))
                          if config.convlstm else None)
-        # One FC-128 per scale; without residual aggregation only the deepest scale keeps one.
+        # One FC-128 per scale; without residual aggregation only the deepest scale keeps one,
+        # and without the first skip (the paper's no-residual ablation) the first scale has none.
         self.scale_sizes = sizes + ([sizes[-1]] if self.convlstm is not None else [])
         channels = [layer[0] for layer in config.layers] + (
             [config.convlstm_channels] if self.convlstm is not None else [])
         flat = [c * config.pooled(hw)[0] * config.pooled(hw)[1]
                 for c, hw in zip(channels, self.scale_sizes, strict=True)]
-        self.used_scales = list(range(len(flat))) if config.residual else [len(flat) - 1]
+        self.used_scales = [i for i in (range(len(flat)) if config.residual else
+                                        [len(flat) - 1]) if config.first_skip or i > 0]
         self.aggregate = nn.ModuleList(nn.Linear(flat[i], config.feature_dim)
                                        for i in self.used_scales)
         self.feature_dropout = nn.Dropout(config.fc_dropout)

@@ -105,7 +105,8 @@ SIM_NOTES = [
 HMB3_ENTRIES = [
     Entry("PilotNet", "pilotnet", recipe=PILOTNET_RECIPE, release="pilotnet_hmb3.pt"),
     Entry("deep_steering", release="deep_steering_hmb3.pt"),
-    Entry("deep_steering no_residual", ablation="no_residual"),
+    Entry("deep_steering no_residual", ablation="no_residual"),   # the paper's: first skip
+    Entry("deep_steering deepest_scale_only", ablation="deepest_scale_only"),
     Entry("deep_steering no_feedback", ablation="no_feedback"),
     Entry("deep_steering no_convlstm", ablation="no_convlstm"),
 ]
@@ -123,6 +124,8 @@ SIM_ENTRIES = [
     # this suite must not replace it with a model that leaves the lane.
     Entry("deep_steering", recipe=SIM_DS_RECIPE),
     Entry("deep_steering no_residual", ablation="no_residual", recipe=SIM_DS_RECIPE),
+    Entry("deep_steering deepest_scale_only", ablation="deepest_scale_only",
+          recipe=SIM_DS_RECIPE),
     Entry("deep_steering no_feedback", ablation="no_feedback", recipe=SIM_DS_RECIPE),
     Entry("deep_steering no_convlstm", ablation="no_convlstm", recipe=SIM_DS_RECIPE),
 ]

@@ -57,7 +57,8 @@ def _assert_same(a, b) -> float:
     return worst
 
 
-@pytest.mark.parametrize("variant", [None, "no_convlstm", "no_residual", "pooled", "delta"])
+@pytest.mark.parametrize("variant", [None, "no_convlstm", "no_residual", "deepest_scale_only",
+                                     "pooled", "delta"])
 def test_onnx_streams_a_drive_like_torch(tmp_path: Path, variant: str | None) -> None:
     torch.manual_seed(3)
     cfg = (tiny_config(aggregate_pool=(2, 2)) if variant == "pooled" else

@@ -40,7 +40,13 @@ def test_paper_geometry() -> None:
 def test_ablations_change_the_network() -> None:
     full = DeepSteering(preset("cpu"))
     assert len(full.aggregate) == len(full.config.layers) + 1  # every scale + the ConvLSTM
-    assert len(DeepSteering(preset("cpu", ablation="no_residual")).aggregate) == 1
+    only_deepest = DeepSteering(preset("cpu", ablation="deepest_scale_only"))
+    assert only_deepest.used_scales == [len(full.config.layers)]   # the ConvLSTM's FC alone
+    paper = DeepSteering(preset("cpu", ablation="no_residual"))     # the paper's ablation
+    assert paper.used_scales == list(range(1, len(full.config.layers) + 1))  # first skip gone
+    first_fc = full.aggregate[0].in_features
+    assert sum(p.numel() for p in full.parameters()) - sum(p.numel() for p in paper.parameters()) \
+        == first_fc * full.config.feature_dim + full.config.feature_dim
     assert DeepSteering(preset("cpu", ablation="no_convlstm")).convlstm is None
     nofb = DeepSteering(preset("cpu", ablation="no_feedback"))
     assert nofb.lstm.input_size == full.config.feature_dim
