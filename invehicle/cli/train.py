@@ -177,10 +177,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.model == "pilotnet" and (args.ablation or args.input_size or args.aggregate_pool
-                                     or args.delta_output):
-        raise ConfigError("--ablation, --input-size, --aggregate-pool and --delta-output apply "
-                          "to deep_steering only")
+    if args.model == "pilotnet" and (args.ablation or args.aggregate_pool or args.delta_output):
+        raise ConfigError("--ablation, --aggregate-pool and --delta-output apply to "
+                          "deep_steering only")
+    if args.model == "pilotnet" and args.input_size not in (None, (200, 66), (200, 88)):
+        raise ConfigError("--input-size for pilotnet: 200x66 (NVIDIA's) or 200x88 (the Deep "
+                          "Steering paper's baseline)")
     mirror, phases = args.mirror
     recipe = TrainConfig(epochs=args.epochs, lr=args.lr, weight_decay=args.weight_decay,
                          batch=args.batch, frame_batch=args.frame_batch,

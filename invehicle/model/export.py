@@ -15,7 +15,7 @@ output, and everything a checkpoint adds to the bare network inside it:
 The label standardisation and the feedback mask are constants of the graph. Feed each output
 back as the matching input at the next frame; while fewer than ``receptive_frames`` frames
 have been seen, keep only the caches (the predictor's warm-up). PilotNet exports as
-``image [1, 66, 200, 3] uint8 (YUV) -> angle [1, 1]`` (rad).
+``image [1, H, 200, 3] uint8 (YUV; H = 66, or 88 for the paper's baseline) -> angle [1, 1]`` (rad).
 
 The crop/resize/colour step stays outside the graph: it is OpenCV's INTER_AREA resize, which
 no ONNX operator reproduces bit for bit, and a model must see in the car exactly the pixels it
@@ -84,7 +84,9 @@ def example_inputs(module: nn.Module, seed: int = 0) -> tuple[Tensor, ...]:
     """Random but plausible inputs (non-zero caches and states) for export and parity checks."""
     g = torch.Generator().manual_seed(seed)
     if isinstance(module, _PilotNetSI):
-        return (torch.randint(0, 256, (1, 66, 200, 3), generator=g, dtype=torch.uint8),)
+        cfg = module.model.config
+        return (torch.randint(0, 256, (1, cfg.height, cfg.width, 3), generator=g,
+                              dtype=torch.uint8),)
     cfg = module.model.config
     image = torch.randint(0, 256, (1, cfg.height, cfg.width, 3), generator=g, dtype=torch.uint8)
     states = []

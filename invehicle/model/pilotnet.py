@@ -4,6 +4,10 @@ Layers as published: 66x200 YUV input with fixed scaling, five valid convolution
 36@5x5 s2, 48@5x5 s2, 64@3x3, 64@3x3), flatten (1152), FC 100 -> 50 -> 10 -> 1. The only addition
 is dropout before the FC stack, because this project trains it on a few thousand frames. It sees
 one frame, no state, and predicts the standardised angle only.
+
+``height=88`` is the Deep Steering paper's PilotNet baseline: the same layers on 200x88, whose
+last map is 4x18 (flatten 4,608), 0.59M parameters as in the paper's table; at 66 the last map
+is 1x18 and the network has 0.25M.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ _FCS = (100, 50, 10)
 
 @dataclass(frozen=True)
 class PilotNetConfig:
-    """PilotNet's fixed 200x66 YUV input after ``crop_top`` of the source; dropout rate."""
+    """PilotNet's 200x66 YUV input (or the Deep Steering paper's 200x88) after ``crop_top``
+    of the source; dropout rate."""
 
     width: int = 200
     height: int = 66
@@ -33,8 +38,9 @@ class PilotNetConfig:
     dropout: float = 0.5
 
     def __post_init__(self) -> None:
-        if (self.width, self.height) != (200, 66):
-            raise ModelError("pilotnet config: the published input is 200x66")
+        if (self.width, self.height) not in ((200, 66), (200, 88)):
+            raise ModelError("pilotnet config: the input is 200x66 (NVIDIA's) or 200x88 (the "
+                             "Deep Steering paper's baseline)")
         if not 0.0 <= self.dropout < 1.0:
             raise ModelError("pilotnet config: dropout must be in [0, 1)")
         # written so that NaN fails too (every comparison with NaN is false)
@@ -65,7 +71,7 @@ class PilotNetConfig:
 
 
 class PilotNet(nn.Module):
-    """``[B, 3, 66, 200]`` YUV in [-1, 1] -> ``[B, 1]`` standardised steering angle."""
+    """``[B, 3, H, 200]`` YUV in [-1, 1] (H = 66 or 88) -> ``[B, 1]`` standardised angle."""
 
     kind = "pilotnet"
 
@@ -79,7 +85,10 @@ class PilotNet(nn.Module):
             in_ch = out_ch
         self.convs = nn.Sequential(*layers)
         fc: list[nn.Module] = [nn.Flatten(), nn.Dropout(self.config.dropout)]
-        width = 64 * 1 * 18
+        h, w = self.config.height, self.config.width
+        for _, k, st in _CONVS:  # valid convolutions
+            h, w = (h - k) // st + 1, (w - k) // st + 1
+        width = _CONVS[-1][0] * h * w
         for n in _FCS:
             fc += [nn.Linear(width, n), nn.ReLU()]
             width = n

@@ -81,7 +81,7 @@ def _input(cfg: dict[str, Any]) -> str:
         return (f"RGB frames resized to {cfg['width']}x{cfg['height']} after cropping ({crop}), "
                 f"{cfg['clip_frames']}-frame clips in training (receptive field "
                 f"{1 + sum(layer[1] - 1 for layer in cfg['layers'])} frames)")
-    return f"one YUV frame, 200x66 after cropping ({crop})"
+    return f"one YUV frame, {cfg.get('width', 200)}x{cfg.get('height', 66)} after cropping ({crop})"
 
 
 def _recipe(cfg: Any) -> str:

@@ -72,6 +72,7 @@ class Entry:
     ablation: str | None = None
     recipe: TrainConfig = field(default_factory=lambda: DS_RECIPE)
     release: str | None = None   # file name in models/ when --release
+    overrides: dict[str, Any] = field(default_factory=dict)  # model config fields
 
 
 # train | validation | test, as fractions of the shared frames' timeline, fixed here. How
@@ -104,6 +105,8 @@ SIM_NOTES = [
 
 HMB3_ENTRIES = [
     Entry("PilotNet", "pilotnet", recipe=PILOTNET_RECIPE, release="pilotnet_hmb3.pt"),
+    # the Deep Steering paper's PilotNet baseline: 200x88, 0.59M parameters
+    Entry("PilotNet 200x88", "pilotnet", recipe=PILOTNET_RECIPE, overrides={"height": 88}),
     Entry("deep_steering", release="deep_steering_hmb3.pt"),
     Entry("deep_steering no_residual", ablation="no_residual"),   # the paper's: first skip
     Entry("deep_steering deepest_scale_only", ablation="deepest_scale_only"),
@@ -170,6 +173,7 @@ def _train_all(entries: list[Entry], base: TrainRequest, out: Path, epochs: int 
     """Train every entry, ``jobs`` at a time in separate processes with one torch thread
     each when jobs > 1 (on a small shared machine that beats one process with many threads)."""
     reqs = [replace(base, model=e.model, ablation=e.ablation,
+                    overrides={**base.overrides, **e.overrides},
                     recipe=replace(e.recipe, epochs=epochs) if epochs else e.recipe,
                     out=out / e.name.replace(" ", "_")) for e in entries]
     threads = 1 if jobs > 1 else torch.get_num_threads()

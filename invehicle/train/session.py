@@ -81,7 +81,8 @@ def build_model(req: TrainRequest) -> torch.nn.Module:
         return build_checkpoint_model(load_checkpoint(req.init)).train()
     if req.model == "pilotnet":
         return PilotNet(PilotNetConfig(**{k: v for k, v in req.overrides.items()
-                                          if k in ("crop_top", "crop_bottom", "dropout")}))
+                                          if k in ("crop_top", "crop_bottom", "dropout",
+                                                   "width", "height")}))
     if req.model != "deep_steering":
         raise DataError(f"train: unknown model {req.model!r} (deep_steering, pilotnet)")
     return DeepSteering(preset(req.preset, ablation=req.ablation, feedback_mode=req.feedback,

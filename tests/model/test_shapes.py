@@ -59,6 +59,12 @@ def test_pilotnet_layers() -> None:
     assert model.convs(torch.zeros(1, 3, 66, 200)).flatten(1).shape[1] == 1152
     assert model(torch.zeros(4, 3, 66, 200)).shape == (4, 1)
     assert 240_000 < sum(p.numel() for p in model.parameters()) < 260_000  # "about 250k"
+    paper = PilotNet(PilotNetConfig(height=88))      # the Deep Steering paper's baseline
+    assert paper.convs(torch.zeros(1, 3, 88, 200)).flatten(1).shape[1] == 64 * 4 * 18
+    assert 590_000 < sum(p.numel() for p in paper.parameters()) < 600_000  # its "0.59M"
+    assert paper.config.preprocess().height == 88
+    with pytest.raises(ModelError, match="200x66 .* or 200x88"):
+        PilotNetConfig(height=100)
 
 
 @pytest.mark.parametrize("bad", [

@@ -103,6 +103,23 @@ def test_cli_train_then_eval(udacity_dir: Path, tmp_path: Path,
     assert (tmp_path / "c.png").stat().st_size > 10_000
 
 
+def test_cli_trains_the_papers_200x88_pilotnet_and_refuses_other_sizes(
+        udacity_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    base = ["train", "--data", f"udacity:{udacity_dir}", "--model", "pilotnet",
+            "--val-fraction", "0.3", "--epochs", "1", "--frame-batch", "8", "--json"]
+    assert main([*base, "-o", str(tmp_path / "bad"), "--input-size", "160x80"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "200x66" in err and "200x88" in err and "\n" not in err
+    assert not (tmp_path / "bad").exists()
+    assert main([*base, "-o", str(tmp_path / "p88"), "--input-size", "200x88"]) == 0
+    capsys.readouterr()
+    ckpt = load_checkpoint(tmp_path / "p88" / "best.pt")
+    assert (ckpt.config.width, ckpt.config.height) == (200, 88)
+    assert main(["eval", "--checkpoint", str(tmp_path / "p88" / "best.pt"), "--data",
+                 f"udacity:{udacity_dir}", "--format", "json", "--no-plot"]) == 0
+    assert json.loads(capsys.readouterr().out)["models"][0]["frames"] == 119
+
+
 def test_eval_on_a_subrange_in_markdown(udacity_dir: Path, tiny_ckpt: Path,
                                         capsys: pytest.CaptureFixture) -> None:
     assert main(["eval", "--checkpoint", str(tiny_ckpt), "--data", f"udacity:{udacity_dir}",
