@@ -29,7 +29,7 @@ from invehicle.vehicle.live import open_vehicle_reader
 from invehicle.vehicle.profile import load_profile
 
 from .assets import ANGLE_OFFSET, FULLLOAD_RATE
-from .helpers import CLOCK_EPS_S
+from .helpers import CLOCK_EPS_S, patience_s
 
 pytestmark = pytest.mark.vcan
 
@@ -93,7 +93,7 @@ def test_reader_with_kernel_filters_loses_nothing_at_full_bus_load(
         tx0, cpu0, start = _tx_packets(vcan_iface), _cpu_s(), time.monotonic()
         began = time.time()  # the clock of the kernel's receive times
         subprocess.run(["canplayer", "-I", fullload_log["path"], f"{vcan_iface}=can0"],
-                       check=True, timeout=300)
+                       check=True, timeout=patience_s(300))
         ended = time.time()
         wall = time.monotonic() - start
         sent = _tx_packets(vcan_iface) - tx0
