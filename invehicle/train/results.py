@@ -46,7 +46,7 @@ from ..paths import models_dir, project_root, shared_data_dir
 from .cards import write_card
 from .evaluate import EvalRow, ModelUnderTest, evaluate
 from .loop import TrainConfig
-from .report import plot_angle_curve, plot_losses, rows_to_markdown
+from .report import _fmt, plot_angle_curve, plot_losses, rows_to_markdown
 from .session import TrainRequest, cached_data, load_split, load_test_part, train
 from .summary import machine
 
@@ -232,7 +232,7 @@ def _section(key: str, title: str, rows: list[EvalRow], val_rows: list[EvalRow],
     val = {r.name: r for r in val_rows}
     extra: dict[str, dict[str, str]] = {
         r.name: {"test x Zero": test_x[r.name],
-                 "validation RMSE": _fmt_rmse(val[r.name].rmse) if r.name in val else "",
+                 "validation RMSE": _fmt(val[r.name].rmse) if r.name in val else "",
                  "validation x Zero": val_x.get(r.name, "")} for r in rows}
     for t in trained:
         extra[t.entry.name].update({
@@ -275,10 +275,6 @@ def _comparisons(rows: list[EvalRow], trained: list[str], val_rows: list[EvalRow
         best = min(named, key=by.__getitem__)
         out.append(f"Lowest RMSE among the trained models: {best} ({by[best]:.4f} rad).")
     return [" ".join(out)] if out else []
-
-
-def _fmt_rmse(value: float | None) -> str:
-    return "-" if value is None else f"{value:.4f}"
 
 
 def _last_rmse(t: Trained) -> str:
