@@ -48,6 +48,10 @@ class ReaderHealth:
     bus_errors: int
     last_bus_error: str | None
     callback_errors: int
+    # the reader's clock when it last finished checking a frame or counting a bus error, read
+    # together with the counters above: a commander tick that acts on them can say how late
+    # the reader thread handed them over (commands.csv ``reader_t``)
+    handled_t: float | None = None
 
     def e2e_faulted(self, limit: int = E2E_FAILURE_LIMIT) -> list[str]:
         """Messages with at least ``limit`` consecutive E2E failures right now."""
@@ -98,6 +102,7 @@ class BusReader(can.Listener):
         self._last_bus_error: str | None = None
         self._callback_errors = 0
         self._frames_seen = 0
+        self._handled_t: float | None = None
         self._notifier: can.Notifier | None = None
         self._owned_buses: list[can.BusABC] = []
 
@@ -112,6 +117,7 @@ class BusReader(can.Listener):
             received = min(received, msg.timestamp)
         with self._lock:
             verdict = self.validator.check(msg)
+            self._handled_t = self.clock()
             self._frames_seen += 1
             self._error_run = 0
             events: Sequence[Any] = ()
@@ -128,6 +134,7 @@ class BusReader(can.Listener):
         """python-can raised out of ``recv`` (or a listener): count it and keep the thread alive."""
         with self._lock:
             self._bus_errors += 1
+            self._handled_t = self.clock()
             self._error_run += 1
             self._last_bus_error = f"{type(exc).__name__}: {exc}"
             run, total = self._error_run, self._bus_errors
@@ -241,7 +248,8 @@ class BusReader(can.Listener):
             stats = self.validator.health.as_dict()
             runs = self.validator.e2e_failure_runs()
             return ReaderHealth(stats["accepted"], stats["rejected"], stats["anomalies"], runs,
-                                self._bus_errors, self._last_bus_error, self._callback_errors)
+                                self._bus_errors, self._last_bus_error, self._callback_errors,
+                                self._handled_t)
 
     def snapshot(self, now: float | None = None) -> ReaderSnapshot:
         """A consistent copy of everything, with ages at ``now`` (reader clock by default)."""

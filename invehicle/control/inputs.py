@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -31,13 +32,17 @@ class InputBoard:
 
     ``e2e_failure_run``: optional callable returning the current longest run of consecutive
     E2E failures (e.g. ``lambda: max(reader.health().e2e_failure_runs.values(), default=0)``),
-    read at each snapshot so it is never older than the tick.
+    read at each snapshot so it is never older than the tick. ``clock`` stamps each reader
+    post (``SafetyInputs.reader_t``) under the same lock as its value, so a snapshot that
+    holds a value also holds a time no earlier than when that value arrived.
     """
 
     def __init__(self, states: StateSource,
-                 e2e_failure_run: Callable[[], int] | None = None) -> None:
+                 e2e_failure_run: Callable[[], int] | None = None, *,
+                 clock: Callable[[], float] = time.time) -> None:
         self.states = states
         self.e2e_failure_run = e2e_failure_run
+        self.clock = clock
         self._lock = threading.Lock()
         self._inputs = SafetyInputs()
 
@@ -48,9 +53,13 @@ class InputBoard:
     def note_field(self, update: FieldUpdate) -> None:
         """A reader field/flag update: torque (raw, unfiltered) and the profile's flags."""
         if update.field == "torque":
-            self._set(driver_torque=update.value)
+            changes: dict[str, object] = {"driver_torque": update.value}
         elif update.field in _FLAGS:
-            self._set(**{_FLAGS[update.field]: bool(update.value)})
+            changes = {_FLAGS[update.field]: bool(update.value)}
+        else:
+            return
+        with self._lock:
+            self._inputs = replace(self._inputs, reader_t=self.clock(), **changes)
 
     def note_frame(self, t: float) -> None:
         """A camera frame was aligned; ``t`` its capture time on the CAN clock (s)."""

@@ -81,7 +81,9 @@ class SafetyInputs:
     consecutive E2E failures over the vehicle's messages; ``e2e_window_failures``: the most
     E2E failures of one message among its last ``e2e_window`` frames (so a pattern of four
     bad frames and one good one cannot hide under the consecutive limit); ``bus_error_t``:
-    last bus error.
+    last bus error; ``reader_t``: when the bus reader posted its latest field (the board's
+    clock at posting; kept for the run's record of how late a reader fact reached a tick, not
+    looked at by any check).
     """
 
     state: VehicleState | None = None
@@ -94,6 +96,7 @@ class SafetyInputs:
     e2e_failure_run: int = 0
     e2e_window_failures: int = 0
     bus_error_t: float | None = None
+    reader_t: float | None = None
 
 
 @dataclass(frozen=True)

@@ -141,7 +141,7 @@ class Runtime:
                                                     offset_s=camera_offset_s, clock=clock)
         self.max_gap_s, self.kernel_filters = max_gap_s, kernel_filters
         self.reader = VehicleReader(profile, clock=clock)
-        self.board = InputBoard(self.estimator)
+        self.board = InputBoard(self.estimator, clock=clock)
         self.e2e = E2EWatch(self.reader, profile.watched_messages, safety.config.e2e_window)
         self.latency = LatencyStats()
         self.matcher = CommandMatcher(self._emit_frame, clock=clock)
@@ -157,6 +157,7 @@ class Runtime:
         self._engaged_s = 0.0
         self._bus_errors_seen = 0
         self._tick_inputs: SafetyInputs | None = None
+        self._tick_reader_t: float | None = None
         self._stop = threading.Event()
         self._mailbox = _Mailbox()
         self._threads: list[threading.Thread] = []
@@ -278,18 +279,23 @@ class Runtime:
         self.board.note_e2e(*self.e2e.take(health.e2e_failure_runs))
         inputs = self.board.snapshot(now)
         self._tick_inputs = inputs  # read back by _on_sent, on this same thread
+        # the newest reader fact this tick acted on: a field on the board, or a checked frame
+        # or bus error in the health read above (each stamped together with what it carries)
+        times = [t for t in (inputs.reader_t, health.handled_t) if t is not None]
+        self._tick_reader_t = max(times) if times else None
         return inputs
 
     def _on_sent(self, record: SentCommand) -> None:
         t_sent = self.clock()
         inputs, self._tick_inputs = self._tick_inputs, None  # None: the shutdown frame
+        reader_t, self._tick_reader_t = self._tick_reader_t, None
         prediction_t = None if inputs is None else inputs.prediction_t
         self.matcher.sent(record, t_sent, prediction_t)
         cmd = record.command
         row = {"t": record.t, "t_sent": t_sent, "enable": cmd.enable, "angle_deg": cmd.angle_deg,
                "target_deg": cmd.target_deg, "state": cmd.state.value,
                "failed": "|".join(cmd.failed), "lateness_ms": record.lateness_s * 1e3,
-               "sent": record.sent, "prediction_t": prediction_t}
+               "sent": record.sent, "prediction_t": prediction_t, "reader_t": reader_t}
         self.folder.command(row, record.frame if record.sent else None)
 
     def _on_transition(self, transition: Transition) -> None:

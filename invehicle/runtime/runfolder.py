@@ -55,7 +55,7 @@ FRAME_COLUMNS = (
 )
 COMMAND_COLUMNS = (
     "t", "t_sent", "enable", "angle_deg", "target_deg", "state", "failed", "lateness_ms",
-    "sent", "prediction_t",
+    "sent", "prediction_t", "reader_t",
 )
 _STOP = object()
 

@@ -76,6 +76,7 @@ def test_vehicle_reader_keeps_latest_fields_flags_and_freshness(dbw, virtual_pai
     assert not reader.vehicle_snapshot().fresh["speed"]
     assert reader.age("SteerCmd") == math.inf and reader.latest("SteerCmd") is None
     assert reader.health().accepted == 2 and reader.health().bus_errors == 0
+    assert reader.health().handled_t == 100.0  # the clock when it checked its last frame
 
 
 def test_invalid_marker_gives_no_update_so_the_field_goes_stale(dbw):
@@ -96,14 +97,18 @@ def test_invalid_marker_gives_no_update_so_the_field_goes_stale(dbw):
 
 
 def test_consecutive_e2e_failures_are_counted_per_message_and_reset(dbw):
-    reader = VehicleReader(dbw, clock=FakeClock())
+    clock = FakeClock()
+    reader = VehicleReader(dbw, clock=clock)
     encoder = FrameEncoder(dbw.codec())
+    assert reader.health().handled_t is None
     for k in range(E2E_FAILURE_LIMIT):
+        clock.t = 100.0 + k
         frame = encoder.frame("SteerReport1", _report(), timestamp=k * 0.01)
         frame.data[7] ^= 0x01  # CRC broken
         reader.on_message_received(frame)
     health = reader.health()
     assert health.rejected == {"bad_crc": E2E_FAILURE_LIMIT}
+    assert health.handled_t == 100.0 + E2E_FAILURE_LIMIT - 1  # a rejected frame counts too
     assert health.e2e_faulted() == ["SteerReport1"]
     repeat = encoder.frame("VehicleVelocity", _velocity(), timestamp=0.1)
     reader.on_message_received(repeat)
@@ -124,6 +129,7 @@ def test_bus_errors_are_counted_and_flagged_not_raised(dbw, virtual_pair):
         assert reader.wait_for(lambda r: r.health().bus_errors >= 2, timeout=5)
         health = reader.health()
         assert "closed" in health.last_bus_error or "CanOperationError" in health.last_bus_error
+        assert health.handled_t is not None and health.handled_t <= time.time()
         started, count = time.monotonic(), health.bus_errors
         time.sleep(0.3)
         errors, waited = reader.health().bus_errors - count, time.monotonic() - started

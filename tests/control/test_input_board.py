@@ -43,3 +43,21 @@ def test_e2e_run_is_read_at_each_snapshot() -> None:
     board = InputBoard(StateEstimator(), e2e_failure_run=lambda: next(runs))
     board.note_e2e(9)  # a provider wins over posted values
     assert [board.snapshot(1.0).e2e_failure_run for _ in range(3)] == [0, 5, 1]
+
+
+def test_reader_posts_are_stamped_with_the_boards_clock_and_nothing_else_is() -> None:
+    """``reader_t``: when the newest reader field reached the board (for the run's record)."""
+    now = iter([50.0, 50.02, 50.04])
+    board = InputBoard(StateEstimator(), clock=lambda: next(now))
+    assert board.snapshot(1.0).reader_t is None
+    board.note_field(field(10.0, "torque", 0.4))
+    assert board.snapshot(1.0).reader_t == 50.0
+    board.note_field(field(10.0, "yaw", 3.0))  # not a safety input: no post, no stamp
+    board.note_frame(9.98)
+    board.note_prediction(9.97, 0.1)
+    board.note_e2e(1)
+    board.note_bus_error(9.9, "send failed")
+    assert board.snapshot(1.0).reader_t == 50.0
+    board.note_field(field(10.02, "override", 1.0))
+    snap = board.snapshot(1.0)
+    assert (snap.reader_t, snap.override_flag, snap.driver_torque) == (50.02, True, 0.4)

@@ -210,6 +210,7 @@ class CommandLog:
     lateness: np.ndarray
     enable: np.ndarray
     sent: np.ndarray
+    reader_t: np.ndarray  # when the bus reader handed over the newest fact the tick acted on
 
     @classmethod
     def read(cls, run_dir: Path) -> CommandLog:
@@ -217,7 +218,7 @@ class CommandLog:
 
         table = read_table(Path(run_dir) / "commands.csv")
         return cls(table["t"], table["t_sent"], table["lateness_ms"] / 1e3,
-                   table["enable"].astype(int), table["sent"].astype(bool))
+                   table["enable"].astype(int), table["sent"].astype(bool), table["reader_t"])
 
     @property
     def work(self) -> np.ndarray:

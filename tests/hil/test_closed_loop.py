@@ -144,6 +144,12 @@ def test_latency_rows_belong_to_the_first_command_carrying_the_prediction(loop):
     assert np.all(tick >= 0)
     assert np.percentile(tick, 50) <= PERIOD_S * 1e3 + np.percentile(held, 50), (
         np.percentile(tick, 50), np.percentile(held, 50))
+    # reader_t, the reader's hand-over of the newest fact a tick acted on, comes before that
+    # tick's send and once the plant is on the bus every tick has one
+    reader_t = cmds["reader_t"]
+    has = np.isfinite(reader_t)
+    assert has[int(np.argmax(has)):].all(), "a tick after the first reader fact has none"
+    assert np.all(reader_t[has] <= cmds["t_sent"][has] + 2e-6)
 
 
 def test_sigkill_loses_nothing_but_the_last_second(loop):

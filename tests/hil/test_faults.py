@@ -21,10 +21,12 @@ machine is shared, and its load makes every thread late by whatever it makes it 
 * and, for every fault, ENABLE=0 is on the bus within one command period (20 ms) plus what
   the runtime's own record (commands.csv) says held that command up: its tick's lateness
   after its deadline and its own send time, and, where another thread must see the fault
-  first (the model's handoff, the reader's receive error or frame), that thread's delay: for
-  the model, its own record (frames.csv ``t_predicted``); for the reader, taken as no longer
-  than the worst lateness the commander measured in the same window (same process, same
-  load). The figures are printed in the HIL summary.
+  first (the model's handoff, the reader's receive error or frame), that thread's delay, from
+  its own record: for the model, frames.csv ``t_predicted``; for the reader, commands.csv
+  ``reader_t`` (when it handed over the newest fact the tick acted on). An earlier version
+  took the reader's delay as no longer than the commander's worst lateness in the window; a
+  CI run under load showed the reader 2.4 ms later than that. The figures are printed in
+  the HIL summary.
 
 The run folder must name the reason (the failing check), and the runtime must engage again
 after the fault clears.
@@ -86,7 +88,6 @@ EXPECTED = {
 TIMED = {"camera", "plant_killed"}  # evaluated at each tick from timestamps: no other thread
 READER = {"bus_error", "bad_crc", "replay_rc", "torque"}  # the reader thread must see it first
 INJECTED = ("bad_crc", "replay_rc", "flood")  # injector.py processes; their files say when
-RAISE_AFTER_S = 0.002  # faulty_runtime.py's FaultyBus logs the failure, then sleeps this, raises
 
 
 def _plant(procs: Procs, bus: str, cam_in: str, tmp: Path, k: int):
@@ -265,8 +266,6 @@ def test_fault_ends_steering_within_one_period(faults, name):
     still = int(((cmds.t > t_fault) & (rows < k) & cmds.sent & (cmds.enable == 1)).sum())
     latency = t_off - t_fault
     own = float(cmds.lateness[k] + cmds.work[k])  # what held the ENABLE=0 tick itself up
-    window = ((cmds.t >= t_fault - PERIOD_S) & (rows <= k)) | (rows == k)
-    load = float(np.max(cmds.lateness[window]))  # the commander's worst wake-up meanwhile
     handoff = 0.0
     if name == "nan":
         nan = _nan_predictions(r, t_fault)
@@ -277,9 +276,12 @@ def test_fault_ends_steering_within_one_period(faults, name):
             name, "the first command carrying a NaN prediction was not ENABLE=0")
         handoff = max(t_first - t_fault, 0.0)  # the model thread's own record
     elif name in READER:
-        # the reader thread sees it first: its delay, as the commander's measured meanwhile
-        # (plus, for the receive error, faulty_runtime.py's own 2 ms before it raises)
-        handoff = load + (RAISE_AFTER_S if name == "bus_error" else 0.0)
+        # the reader thread sees it first: its own record, commands.csv reader_t (when it
+        # handed over the newest fact tick k acted on; tick k-1 started before that, so tick
+        # k is at most a period and its own lateness later); for the receive error it includes
+        # faulty_runtime.py's own 2 ms between logging the failure and raising it
+        assert np.isfinite(cmds.reader_t[k]), (name, "tick k has no reader time", k)
+        handoff = max(float(cmds.reader_t[k]) - t_fault, 0.0)
     bound = PERIOD_S + own + handoff
     late_enables = bus.enabled_between(t_off, _cleared(name, r))
     note(f"{name:<13} fault -> ENABLE=0 on the bus {latency * 1e3:6.1f} ms (bound "

@@ -15,6 +15,7 @@ invehicle (candump's capture and asc2log/log2asc output through LogReader and
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 import time
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import pytest
 
+from invehicle.bus.timeline import AHEAD_S
 from invehicle.cli._common import summary_line
 from invehicle.paths import dbc_dir
 from invehicle.vehicle.profile import load_profile
@@ -216,4 +218,13 @@ def test_invehicle_decode_reads_the_candump_capture_like_the_original(playback, 
     assert [(r["field"], r["value"], r["message"]) for r in records] == [
         (u.field, u.value, u.message) for u in reference]
     assert {r["channel"] for r in records} == {vcan_iface}
-    assert stats == json.loads(json.dumps(offline.stats())) and stats["rejected"] == {}
+    # The capture's clock is the guest kernel's: where the starved guest held canplayer back
+    # for longer than AHEAD_S, its file has a silence the generated log does not, and decode
+    # names it a (forward) clock step; that many, counted from the capture's own times, and
+    # nothing else may differ.
+    captured = [f.t for f in read_frames(playback.candump.stdout)]
+    silences = sum(b - a > AHEAD_S for a, b in itertools.pairwise(captured))
+    expected = json.loads(json.dumps(offline.stats()))
+    assert expected["anomalies"] == {}, expected  # the generated drive has no clock step
+    expected["anomalies"] = {"clock_step": silences} if silences else {}
+    assert stats == expected and stats["rejected"] == {}
