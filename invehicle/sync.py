@@ -34,13 +34,13 @@ from enum import StrEnum
 from typing import Protocol
 
 import numpy as np
-from filterpy.kalman import predict as kf_predict
 
 from .camera.calib import load_camera_calib
 from .camera.frame import Frame
 from .errors import ConfigError
 from .timecheck import check_clock_offset, is_future
 from .vehicle.fields import FieldUpdate
+from .vehicle.kalman import kf_predict
 from .vehicle.state import EstimatorParams, StateEstimator, VehicleState, state_from
 
 __all__ = ["SyncMode", "AlignedFrame", "StateSource", "OfflineTrack", "FrameStateAligner"]

@@ -34,14 +34,12 @@ from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
-from filterpy.common import Q_continuous_white_noise
-from filterpy.kalman import KalmanFilter
-from filterpy.kalman import predict as kf_predict
 from scipy.linalg import block_diag
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from ..errors import ConfigError
 from .fields import FieldUpdate
+from .kalman import KalmanFilter, Q_continuous_white_noise, kf_predict
 from .profile import VehicleProfile
 
 __all__ = ["COMPONENTS", "MEASURED", "EstimatorParams", "VehicleState", "UpdateVerdict",
@@ -98,7 +96,7 @@ class EstimatorParams:
     @property
     def gate_chi2(self) -> float:
         """Squared Mahalanobis distance above which a sample is rejected (about 4.9 sigma)."""
-        return float(chi2.isf(self.gate_probability, df=1))
+        return float(chdtri(1, self.gate_probability))  # chi-square(1)'s inverse survival
 
     @classmethod
     def for_profile(cls, profile: VehicleProfile, **overrides: float) -> EstimatorParams:

@@ -175,6 +175,8 @@ def measure(run_dirs: list[Path]) -> dict:
 _PROBE = r"""
 import sys, time
 t = time.perf_counter()
+if sys.argv[3] == "stats":  # as before invehicle.vehicle.kalman deferred it: the baseline
+    import filterpy.stats
 from invehicle.runtime.build import open_runtime  # what invehicle run imports
 from invehicle.runtime.predictor import load_predictor
 import numpy as np
@@ -189,13 +191,16 @@ print(time.perf_counter() - t, status["VmRSS"], status["VmHWM"], int("torch" in 
 
 def startup_probe(checkpoint: str, rounds: int = 3) -> dict:
     """Start-up (imports + model load + 10 steps) and RSS of the model side of ``invehicle
-    run`` per engine, in fresh processes, alternated ``rounds`` times."""
-    got: dict[str, list[list[float]]] = {"onnx": [], "torch": []}
+    run`` per engine, in fresh processes, alternated ``rounds`` times. ``onnx+stats``: the ONNX
+    path with filterpy.stats (and so scipy.stats) imported first, as every runtime process did
+    before :mod:`invehicle.vehicle.kalman` deferred it: what that saves, in the same run."""
+    got: dict[str, list[list[float]]] = {"onnx": [], "onnx+stats": [], "torch": []}
     for _ in range(rounds):
-        for engine in got:
-            out = subprocess.run([sys.executable, "-c", _PROBE, checkpoint, engine],
+        for config in got:
+            engine, _, stats = config.partition("+")
+            out = subprocess.run([sys.executable, "-c", _PROBE, checkpoint, engine, stats or "-"],
                                  capture_output=True, text=True, check=True, timeout=600)
-            got[engine].append([float(v) for v in out.stdout.split()])
+            got[config].append([float(v) for v in out.stdout.split()])
     return {engine: {"startup_s": round(float(np.median([r[0] for r in rows])), 2),
                      "rss_mb": round(float(np.median([r[1] for r in rows])) / 1024, 1),
                      "rss_peak_mb": round(float(np.median([r[2] for r in rows])) / 1024, 1),
@@ -324,12 +329,14 @@ def report(results: dict, args, probe: dict | None = None) -> None:
                   f"{v['startup_saved_s']} s less")
     if probe:
         summary["startup_probe"] = probe
-        o, t = probe["onnx"], probe["torch"]
+        o, t, s = probe["onnx"], probe["torch"], probe["onnx+stats"]
         print(f"model side of invehicle run in a fresh process (imports, load, 10 steps; median "
               f"of 3): onnx {o['startup_s']} s, {o['rss_mb']} MB RSS, torch imported: "
               f"{o['torch_imported']}; torch {t['startup_s']} s, {t['rss_mb']} MB RSS -> "
               f"{t['rss_mb'] - o['rss_mb']:.0f} MB and {t['startup_s'] - o['startup_s']:.1f} s "
-              f"saved")
+              f"saved; onnx with scipy.stats imported (as before it was deferred) "
+              f"{s['startup_s']} s, {s['rss_mb']} MB RSS -> {s['rss_mb'] - o['rss_mb']:.0f} MB "
+              f"and {s['startup_s'] - o['startup_s']:.1f} s saved by deferring it")
     print(f"{summary['machine']}; {summary['date']}")
     if args.json:
         print(json.dumps(summary))
