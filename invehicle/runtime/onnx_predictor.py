@@ -44,11 +44,19 @@ class OnnxPrediction:
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:
-    """The export's ``metadata_props`` (ModelError if the file is not a readable model)."""
+    """The export's ``metadata_props`` (ModelError if the file is not a readable model).
+
+    Read through a session that optimises nothing, on one thread and without the memory arena:
+    it only answers which checkpoint the file came from, and its allocations stay in the
+    runtime's resident memory after it is gone (about 2 MB with the defaults)."""
     import onnxruntime as ort
 
     try:
-        meta = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]) \
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+        opts.enable_cpu_mem_arena = False
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+        meta = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"]) \
             .get_modelmeta().custom_metadata_map
     except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own exception types
         raise ModelError(f"{path}: not a readable ONNX model ({exc})") from exc
