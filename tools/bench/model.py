@@ -60,7 +60,8 @@ from invehicle.model.streaming import (
 )
 from invehicle.runtime.onnx_predictor import OnnxStreamingPredictor
 
-MODES = ("streaming", "streaming_eager", "streaming_v1", "onnx", "conv_recompute", "full_clip")
+MODES = ("streaming", "streaming_eager", "streaming_v1", "onnx", "onnx_model", "preprocess",
+         "conv_recompute", "full_clip")
 
 
 class _StreamingV1(StreamingPredictor):
@@ -91,6 +92,31 @@ class _StreamingV1(StreamingPredictor):
 def _onnx_predictor(model, tmp: Path) -> OnnxStreamingPredictor:
     ckpt = save_checkpoint(tmp / "bench.pt", model, NORM)
     return OnnxStreamingPredictor(export_checkpoint(ckpt, tmp / "bench.onnx"), threads=1)
+
+
+class _OnnxModelOnly(OnnxStreamingPredictor):
+    """The ONNX step without its crop/resize/convert: every frame's network input is made once,
+    before the timing, so what is timed is the exported graph and the step's bookkeeping."""
+
+    def __init__(self, path: Path, frames: list[np.ndarray]) -> None:
+        super().__init__(path, threads=1)
+        self._inputs = {id(f): super(_OnnxModelOnly, self).preprocess(f) for f in frames}
+
+    def preprocess(self, image_bgr: np.ndarray) -> np.ndarray:
+        return self._inputs[id(image_bgr)]
+
+
+class _PreprocessOnly:
+    """The crop/resize/convert from the camera's 640x480 that every mode does once per frame."""
+
+    def __init__(self, onnx: OnnxStreamingPredictor) -> None:
+        self.onnx = onnx
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, image_bgr: np.ndarray, prev_state=None) -> None:
+        self.onnx.preprocess(image_bgr)
 
 NORM = Normaliser((10.0, 0.0, 0.0), (5.0, 1.0, 0.2), (True, True, True))
 
@@ -136,6 +162,8 @@ def bench_preset(name: str, n_frames: int, seed: int = 0) -> dict:
                   "conv_recompute": lambda: ConvRecomputePredictor(model, NORM),
                   "full_clip": lambda: ClipRecomputePredictor(model, NORM)}
         predictors = {label: make() for label, make in makers.items()}
+        predictors["onnx_model"] = _OnnxModelOnly(predictors["onnx"].path, frames)
+        predictors["preprocess"] = _PreprocessOnly(predictors["onnx"])
         lat: dict[str, list[float]] = {label: [] for label in predictors}
         # interleaved in chunks, so every mode sees the same machine load
         chunk = max(warm + 5, n_frames // 4)
@@ -149,7 +177,8 @@ def bench_preset(name: str, n_frames: int, seed: int = 0) -> dict:
         for label, predictor in predictors.items():
             result[label] = _stats(lat[label])
             result[label]["gflops_per_frame"] = (
-                eager if label in ("streaming", "onnx", "streaming_eager")
+                eager if label in ("streaming", "onnx", "onnx_model", "streaming_eager")
+                else 0.0 if label == "preprocess"
                 else _flops_per_frame(predictor, frames[0]) / 1e9)
     # medians: on a shared 2-core machine the means carry other processes' bursts
     result["speedup"] = result["full_clip"]["p50_ms"] / result["streaming"]["p50_ms"]
@@ -159,6 +188,11 @@ def bench_preset(name: str, n_frames: int, seed: int = 0) -> dict:
     result["streaming_vs_v1"] = result["streaming_v1"]["p50_ms"] / result["streaming"]["p50_ms"]
     result["onnx_vs_streaming"] = result["streaming"]["p50_ms"] / result["onnx"]["p50_ms"]
     result["onnx_vs_full_clip"] = result["full_clip"]["p50_ms"] / result["onnx"]["p50_ms"]
+    # the networks alone: the full clip's p50 less the frame's preprocessing (it preprocesses
+    # each new frame once, as the streaming step does) against the ONNX graph alone
+    result["onnx_model_vs_full_clip"] = ((result["full_clip"]["p50_ms"]
+                                          - result["preprocess"]["p50_ms"])
+                                         / result["onnx_model"]["p50_ms"])
     return result
 
 
@@ -213,7 +247,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{r['preset']}: fused+jit streaming {r['streaming_vs_v1']:.2f}x faster than "
                   f"the step before (streaming_v1), onnx {r['onnx_vs_streaming']:.2f}x faster "
                   f"than torch streaming and {r['onnx_vs_full_clip']:.1f}x the full-clip "
-                  f"recompute (p50s, same run)")
+                  f"recompute (p50s, same run); of the onnx step, the crop/resize from 640x480 "
+                  f"takes {r['preprocess']['p50_ms']:.2f} ms and the graph "
+                  f"{r['onnx_model']['p50_ms']:.2f} ms ({r['onnx_model_vs_full_clip']:.1f}x the "
+                  f"full clip's network)")
     if args.json:
         summary = {"machine": machine, "threads": args.threads, "results": results}
         for r in results:
@@ -224,6 +261,10 @@ def main(argv: list[str] | None = None) -> int:
                 summary[f"streaming_vs_v1_{r['preset']}"] = round(r["streaming_vs_v1"], 2)
                 summary[f"onnx_p50_ms_{r['preset']}"] = round(r["onnx"]["p50_ms"], 3)
                 summary[f"onnx_vs_full_clip_{r['preset']}"] = round(r["onnx_vs_full_clip"], 1)
+                summary[f"onnx_model_p50_ms_{r['preset']}"] = round(r["onnx_model"]["p50_ms"], 3)
+                summary[f"preprocess_p50_ms_{r['preset']}"] = round(r["preprocess"]["p50_ms"], 3)
+                summary[f"onnx_model_vs_full_clip_{r['preset']}"] = round(
+                    r["onnx_model_vs_full_clip"], 1)
         print(json.dumps(summary))
     return 0
 
