@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import csv
 import json
+import math
 import sys
 
 from ..errors import ConfigError, LogFormatError
@@ -140,7 +141,9 @@ def _frame_writer(fmt: str, out, codec):
             return got
 
         def write(t, channel, frame_id, message, signals, verdict):
-            out.write(f'{{"t": {json.dumps(t)}, "channel": {name(channel)}, '
+            # a finite float's JSON is its repr (what json.dumps writes), at a tenth of the cost
+            stamp = float.__repr__(t) if type(t) is float and math.isfinite(t) else json.dumps(t)
+            out.write(f'{{"t": {stamp}, "channel": {name(channel)}, '
                       f'"id": "0x{frame_id:X}", "message": {name(message)}, '
                       f'"signals": {json.dumps(signals)}, "verdict": {name(verdict)}}}\n')
         return write
