@@ -50,7 +50,7 @@ from .report import _fmt, plot_angle_curve, plot_losses, rows_to_markdown
 from .session import TrainRequest, cached_data, load_split, load_test_part, train
 from .summary import machine
 
-__all__ = ["Entry", "HMB3_ENTRIES", "HMB3_PARTS", "run_suite", "main"]
+__all__ = ["Entry", "HMB3_DS_OVERRIDES", "HMB3_ENTRIES", "HMB3_PARTS", "run_suite", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,12 @@ SIM_DS_RECIPE = TrainConfig(epochs=5, lr=3e-4, ema=0.99)
 SIM_PILOTNET_RECIPE = TrainConfig(epochs=4, lr=3e-4, frame_batch=32, ema=0.99)
 
 
+# HMB_3's Deep Steering rows pool every scale's map to at most 4x8 before its FC-128 (0.50M
+# parameters instead of 1.76M): the generalisation lever with the lowest validation RMSE among
+# six one-change variants of the recipe (python -m invehicle.train.levers, 2026-12-22).
+HMB3_DS_OVERRIDES: dict[str, Any] = {"aggregate_pool": (4, 8)}
+
+
 @dataclass
 class Entry:
     """One trained row of the table."""
@@ -73,6 +79,7 @@ class Entry:
     recipe: TrainConfig = field(default_factory=lambda: DS_RECIPE)
     release: str | None = None   # file name in models/ when --release
     overrides: dict[str, Any] = field(default_factory=dict)  # model config fields
+    request: dict[str, Any] = field(default_factory=dict)  # TrainRequest fields (data reductions)
 
 
 # train | validation | test, as fractions of the shared frames' timeline, fixed here. How
@@ -91,7 +98,9 @@ HMB3_NOTES = [
     "last epoch' shows what that choice gained there. The test columns are the results; the "
     "validation columns are beside them so that the optimism of selection is visible. Deep "
     "Steering runs autoregressively: it never sees a true angle. Hold uses the previous TRUE "
-    "angle, an oracle no camera-only model has.",
+    "angle, an oracle no camera-only model has. The Deep Steering rows pool every scale's map "
+    "to at most 4x8 before its FC-128 (HMB3_DS_OVERRIDES): the lever with the lowest "
+    "validation RMSE in the levers section below, chosen there before this table was made.",
 ]
 SIM_NOTES = [
     "Training: four generated drives of 3 minutes (seeds 101-104, 320x240), validation (the "
@@ -107,11 +116,13 @@ HMB3_ENTRIES = [
     Entry("PilotNet", "pilotnet", recipe=PILOTNET_RECIPE, release="pilotnet_hmb3.pt"),
     # the Deep Steering paper's PilotNet baseline: 200x88, 0.59M parameters
     Entry("PilotNet 200x88", "pilotnet", recipe=PILOTNET_RECIPE, overrides={"height": 88}),
-    Entry("deep_steering", release="deep_steering_hmb3.pt"),
-    Entry("deep_steering no_residual", ablation="no_residual"),   # the paper's: first skip
-    Entry("deep_steering deepest_scale_only", ablation="deepest_scale_only"),
-    Entry("deep_steering no_feedback", ablation="no_feedback"),
-    Entry("deep_steering no_convlstm", ablation="no_convlstm"),
+    Entry("deep_steering", release="deep_steering_hmb3.pt", overrides=HMB3_DS_OVERRIDES),
+    Entry("deep_steering no_residual", ablation="no_residual",  # the paper's: first skip
+          overrides=HMB3_DS_OVERRIDES),
+    Entry("deep_steering deepest_scale_only", ablation="deepest_scale_only",
+          overrides=HMB3_DS_OVERRIDES),
+    Entry("deep_steering no_feedback", ablation="no_feedback", overrides=HMB3_DS_OVERRIDES),
+    Entry("deep_steering no_convlstm", ablation="no_convlstm", overrides=HMB3_DS_OVERRIDES),
 ]
 
 
@@ -172,7 +183,7 @@ def _train_all(entries: list[Entry], base: TrainRequest, out: Path, epochs: int 
                jobs: int, reuse: bool = False) -> list[Trained]:
     """Train every entry, ``jobs`` at a time in separate processes with one torch thread
     each when jobs > 1 (on a small shared machine that beats one process with many threads)."""
-    reqs = [replace(base, model=e.model, ablation=e.ablation,
+    reqs = [replace(base, model=e.model, ablation=e.ablation, **e.request,
                     overrides={**base.overrides, **e.overrides},
                     recipe=replace(e.recipe, epochs=epochs) if epochs else e.recipe,
                     out=out / e.name.replace(" ", "_")) for e in entries]

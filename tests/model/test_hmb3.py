@@ -98,3 +98,50 @@ def test_the_results_suite_reports_test_frames_no_training_or_choice_touched(
         assert math.isfinite(float(rows[name]["validation RMSE"]))
         assert rows[name]["best epoch (on validation)"] == "1/1"
     assert "HMB3_PARTS" in text and "on validation, where its epoch was chosen" in text
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_levers_are_chosen_on_validation_and_only_the_lowest_is_tested(
+        hmb3_dir: Path, tmp_path: Path) -> None:
+    """``python -m invehicle.train.levers`` on 400 real frames, one epoch, two levers."""
+    from invehicle.train.levers import main as levers_main
+
+    part = _copy_range(hmb3_dir, tmp_path / "part", 1000, 1400)
+    doc, out = tmp_path / "results.md", tmp_path / "run"
+    assert levers_main(["--data", str(part), "--out", str(out), "--doc", str(doc),
+                        "--epochs", "1", "--jobs", "1",
+                        "--only", "baseline", "--only", "aggregate pool 4x8"]) == 0
+    record = json.loads((out / "levers.json").read_text())
+    val = record["validation"]
+    levers = ["baseline", "aggregate pool 4x8"]
+    assert set(levers) <= set(val) and all(math.isfinite(val[n]) for n in levers)
+    winner = min(levers, key=val.__getitem__)
+    assert record["winner"] == winner
+    # the test part holds the winner and the untrained baselines only: the other lever's test
+    # figure is never computed
+    assert set(record["test"]) == {"Zero", "Mean", winner, "Hold"}
+    with (part / "labels.csv").open(newline="") as fh:
+        angles = [float(r["steering_angle"]) for r in csv.DictReader(fh)]
+    text = doc.read_text()
+    assert "<!-- results:hmb3_levers -->" in text and "(lowest)" in text
+    test_lines = text.split("Test part, read once", 1)[1]
+    assert (set(levers) - {winner}).pop() not in test_lines
+    # the test figure is of the last frames of the timeline: Zero recomputed from labels.csv
+    zero = record["test"]["Zero"]
+    tails = [math.sqrt(sum(a * a for a in angles[-k:]) / k) for k in range(70, 91)]
+    assert any(abs(zero - z) < 1e-4 for z in tails), (zero, tails)
+    # the paper's table: every row on both parts
+    out = tmp_path / "paper"
+    assert levers_main(["--table", "paper", "--data", str(part), "--out", str(out), "--doc",
+                        str(doc), "--epochs", "1", "--jobs", "1",
+                        "--only", "baseline", "--only", "temporal 1/4"]) == 0
+    paper = json.loads((out / "paper_tables.json").read_text())
+    rows = paper["rows"]
+    assert set(paper["test"]) == {"Zero", "Mean", "baseline", "temporal 1/4", "Hold"}
+    quarter = rows["temporal 1/4"]
+    assert quarter["reference"] == "baseline"
+    assert quarter["ratio"] == pytest.approx(quarter["test"] / rows["baseline"]["test"])
+    assert quarter["paper_ratio"] == pytest.approx(0.1344 / 0.0652)
+    assert "<!-- results:hmb3_paper_tables -->" in doc.read_text()
+    assert "<!-- results:hmb3_levers -->" in doc.read_text()  # the other section is kept

@@ -24,6 +24,7 @@ tests/hil on the host.
 from __future__ import annotations
 
 import json
+import tomllib
 
 import can
 import pytest
@@ -107,9 +108,11 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     kit = plant["kit"]
     assert plant["plant"]["rx_frames"] == len(captured) == kit["valid"], plant["plant"]
     assert plant["bad_crc"] == 0 and plant["bad_rc"] == 0, kit
+    engine = tomllib.loads((loop.run_dir / "run.toml").read_text())["model"]["engine"]
     record_property("vcan", (
         f"closed loop on {loop.iface}: the runtime was up {loop.ready_after:.0f} s after start "
-        f"(torch and the model in the emulated guest), then ran {RUN_S:g} s; candump captured "
+        f"({engine} engine, imports and the model in the emulated guest), then ran {RUN_S:g} s; "
+        f"candump captured "
         f"{len(captured)} SteerCmd ({rate:.1f}/s, longest gap {gaps['max_gap_s']:.2f} s, "
         f"tick lateness up to {gaps['max_lateness_s']:.2f} s: the guest starves the 50 Hz "
         f"commander; every gap explained by its record with {gaps['margin_s'] * 1e3:.1f} ms to "
