@@ -89,7 +89,7 @@ PAPER_ROWS = [
     (Entry("temporal 1/4", request={"temporal_subsample": 4}, overrides=_POOLED),
      "every 4th training frame", "baseline", 0.1344, 0.0652),
     (Entry("salient >= 12 deg", request={"salient_deg": 12.0}, overrides=_POOLED),
-     "only training frames with |angle| >= 12 deg and their 10 neighbours", "baseline", 0.0945,
+     "only training frames whose angle is at least 12 deg either way, and their 10 neighbours", "baseline", 0.0945,
      0.0652),
 ]
 
