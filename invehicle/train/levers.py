@@ -3,6 +3,7 @@ and the paper's mirroring and data-reduction tables as relative effects.
 
     nice python -m invehicle.train.levers [--only NAME]... [--epochs N] [--jobs 2]
     nice python -m invehicle.train.levers --table paper [--reuse]
+    nice python -m invehicle.train.levers --table inference [--reuse]
 
 Each lever is the recipe the levers start from (:data:`~.results.DS_RECIPE`, no aggregate
 pooling: the 2026-12-18 release's) with one thing changed, trained
@@ -22,6 +23,14 @@ heads: :data:`~.results.HMB3_DS_OVERRIDES`) with one change, reported on validat
 beside the paper's own ratio to its reference row. Nothing is chosen from this table, so every
 row's test figure is a result. Writes the ``hmb3_paper_tables`` section and
 ``OUT/paper_tables.json`` (default OUT: runs/levers/hmb3_paper).
+
+``--table inference``: levers that change no training, chosen on validation like the others:
+causal smoothing of the released recipe's angle (an exponential average, its factor from a
+grid) and the mean of three seeds of it (seeds 0, 1, 2; seed 0 is the paper table's
+``baseline``, so ``--reuse`` in the same OUT trains two). The lowest on validation is read
+once on test. It also measures the label range: the largest angle in each part and the largest
+the released recipe predicts on test, since the head must be able to leave the training range.
+Writes the ``hmb3_inference_levers`` section and ``OUT/inference_levers.json``.
 """
 
 from __future__ import annotations
@@ -30,12 +39,17 @@ import argparse
 import datetime as _dt
 import json
 import logging
+import math
 import shlex
 import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
+from ..model.checkpoint import load_model
 from ..paths import project_root, shared_data_dir
+from .evaluate import rmse
 from .report import _fmt
 from .results import (
     DS_RECIPE,
@@ -47,10 +61,10 @@ from .results import (
     _x_zero,
     write_section,
 )
-from .session import TrainRequest
+from .session import TrainRequest, load_split
 from .summary import machine
 
-__all__ = ["LEVERS", "PAPER_ROWS", "main"]
+__all__ = ["LEVERS", "PAPER_ROWS", "SMOOTHING", "causal_smooth", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +106,104 @@ PAPER_ROWS = [
      "only training frames whose angle is at least 12 deg either way, and their 10 neighbours", "baseline", 0.0945,
      0.0652),
 ]
+
+
+SEEDS = [Entry("baseline", overrides=HMB3_DS_OVERRIDES)] + [
+    Entry(f"seed {k}", recipe=replace(DS_RECIPE, seed=k), overrides=HMB3_DS_OVERRIDES)
+    for k in (1, 2)]
+SMOOTHING = (0.2, 0.4, 0.6, 0.8)  # y_t = a * y_{t-1} + (1 - a) * prediction_t
+
+
+def causal_smooth(angle: np.ndarray, a: float) -> np.ndarray:
+    """Exponential average of one sequence's predictions, using only the past (as the car
+    could); NaN (not ready) frames stay NaN and do not reset it. Written by hand: a two-line
+    recurrence (scipy.signal.lfilter would carry the NaNs forward)."""
+    out = np.full_like(angle, np.nan)
+    state = math.nan
+    for t, y in enumerate(angle):
+        if math.isfinite(y):
+            state = y if not math.isfinite(state) else a * state + (1.0 - a) * y
+            out[t] = state
+    return out
+
+
+def _candidates(preds: dict[str, list[np.ndarray]], names: list[str]
+                ) -> dict[str, list[np.ndarray]]:
+    """Every inference lever's angle per sequence: the single model, its smoothings, the seed
+    mean and its smoothings."""
+    single = [p[:, 2] for p in preds["baseline"]]
+    mean = [np.mean([preds[n][k][:, 2] for n in names], axis=0) for k in range(len(single))]
+    out = {"single model (seed 0)": single, "mean of 3 seeds": mean}
+    for a in SMOOTHING:
+        out[f"single, smoothed a={a}"] = [causal_smooth(y, a) for y in single]
+        out[f"mean of 3 seeds, smoothed a={a}"] = [causal_smooth(y, a) for y in mean]
+    return out
+
+
+def _scores(candidates: dict[str, list[np.ndarray]], seqs, warmup: int) -> dict[str, float]:
+    truth = np.concatenate([s.labels[:, 2] for s in seqs])
+    mask = np.concatenate([np.arange(len(s)) >= max(warmup, 1) for s in seqs])
+    return {name: rmse(np.concatenate(parts), truth, mask) for name, parts in candidates.items()}
+
+
+def _write_inference(args, base, trained, command: str) -> int:
+    names = [t.entry.name for t in trained]
+    if names[0] != "baseline" or len(names) != len(SEEDS):
+        sys.stderr.write("levers: --table inference needs all three seeds (no --only)\n")
+        return 2
+    _, val_preds, val_seqs = _evaluate(trained, [], base, True, "val")
+    model, _ = load_model(trained[0].ckpt)
+    warmup = model.config.receptive_frames - 1
+    val = _scores(_candidates(val_preds, names), val_seqs, warmup)
+    winner = min(val, key=val.__getitem__)
+    test_rows, test_preds, test_seqs = _evaluate(trained, [], base, True, "test")
+    test = _scores({winner: _candidates(test_preds, names)[winner]}, test_seqs, warmup)
+    zero = {r.name: r.rmse for r in test_rows}["Zero"]
+    # the label range: the parts' largest |angle| and the released recipe's largest prediction
+    train_seqs = load_split(replace(base, model="deep_steering"), model)[0]
+    largest = {part: float(np.nanmax(np.abs(np.concatenate([s.labels[:, 2] for s in seqs]))))
+               for part, seqs in (("train", train_seqs), ("validation", val_seqs),
+                                  ("test", test_seqs))}
+    predicted = float(np.nanmax(np.abs(np.concatenate([p[:, 2] for p in test_preds["baseline"]]))))
+    single = {r.name: r.rmse for r in test_rows}["baseline"]
+    verdict = ("better" if test[winner] < single else "worse") + " than the single model there"
+    if largest["test"] > largest["train"]:
+        reach = (f"the test part goes {largest['test'] - largest['train']:.3f} rad beyond the "
+                 "training range")
+    else:
+        reach = ("the test part stays inside the training range (on both sides, with mirroring), so "
+                 "on these frames the range is not what limits the model; its largest "
+                 f"prediction falls {largest['test'] - predicted:.3f} rad short of the largest "
+                 "test angle")
+    lines = ["## HMB_3: inference-time levers (smoothing, seeds), chosen on validation", "",
+             f"Made {_dt.date.today().isoformat()} on {machine()} (no GPU), under nice, by:", "",
+             "```sh", command, "```", "",
+             "The released HMB_3 recipe (pooled heads) trained with seeds 0, 1 and 2; each "
+             "candidate below is scored on the validation part, and only the lowest is read "
+             "on the test part. 'smoothed a' is a causal exponential average of the predicted "
+             "angle, y_t = a y_(t-1) + (1 - a) prediction_t, which a car could run.", "",
+             "| candidate | validation RMSE (rad) |", "|---|---:|",
+             *[f"| {n}{' **(lowest)**' if n == winner else ''} | {_fmt(v)} |"
+               for n, v in val.items()], "",
+             f"Test part, read once, for the lowest: {winner} {_fmt(test[winner])} rad "
+             f"({test[winner] / zero:.2f}x Zero {_fmt(zero)}), {verdict} "
+             f"({_fmt(single)}). The release stays the single model: the runtime runs one "
+             "network and no smoothing.", "",
+             "The label range: the largest |angle| is "
+             f"{largest['train']:.3f} rad in the training part, {largest['validation']:.3f} in "
+             f"validation and {largest['test']:.3f} in test; the single model predicts up to "
+             f"{predicted:.3f} rad on test. Its head is a linear layer on standardised labels "
+             "(no tanh or clamp), and mirroring adds every angle with the other sign, so "
+             f"nothing in the network bounds it to the training range; {reach}.", ""]
+    write_section(args.doc, "hmb3_inference_levers", "\n".join(lines))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "inference_levers.json").write_text(json.dumps(
+        {"machine": machine(), "date": _dt.date.today().isoformat(), "command": command,
+         "validation": val, "winner": winner, "test": test, "test_zero": zero,
+         "largest_abs_angle": largest, "largest_abs_prediction_test": predicted},
+        indent=2) + "\n")
+    sys.stdout.write("\n".join(lines) + "\n")
+    return 0
 
 
 def _paper_table(val_rows, test_rows, trained) -> tuple[list[str], dict]:
@@ -154,21 +266,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, help="override every lever's epochs (smoke runs)")
     p.add_argument("--jobs", type=int, default=2, help="levers trained in parallel")
     p.add_argument("--reuse", action="store_true", help="keep levers already trained in OUT")
-    p.add_argument("--table", choices=("levers", "paper"), default="levers",
+    p.add_argument("--table", choices=("levers", "paper", "inference"), default="levers",
                    help="levers: chosen on validation, the lowest tested; paper: the paper's "
-                        "mirroring and reduction rows, all reported on both parts")
+                        "mirroring and reduction rows, all reported on both parts; inference: "
+                        "smoothing and seed ensembles, chosen on validation")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if not (args.data / "labels.csv").is_file():
         sys.stderr.write(f"levers: {args.data}: no labels.csv (the shared HMB_3 frames)\n")
         return 2
-    rows = LEVERS if args.table == "levers" else [(e, w) for e, w, *_ in PAPER_ROWS]
+    rows = {"levers": LEVERS, "paper": [(e, w) for e, w, *_ in PAPER_ROWS],
+            "inference": [(e, "a seed of the released recipe") for e in SEEDS]}[args.table]
     levers = [(e, n) for e, n in rows if not args.only or e.name in args.only]
     if not levers:
         sys.stderr.write(f"levers: --only names none of {[e.name for e, _ in rows]}\n")
         return 2
     args.out = args.out or project_root() / "runs" / "levers" / (
-        "hmb3" if args.table == "levers" else "hmb3_paper")
+        "hmb3" if args.table == "levers" else "hmb3_paper")  # inference: the paper's seed 0
     given = sys.argv[1:] if argv is None else argv
     command = " ".join(["nice python -m invehicle.train.levers",
                         shlex.join([a for a in given if a != "--reuse"])]).rstrip()
@@ -176,6 +290,8 @@ def main(argv: list[str] | None = None) -> int:
                         val_fraction=HMB3_PARTS[1], test_fraction=HMB3_PARTS[2])
     entries = [e for e, _ in levers]
     trained = _train_all(entries, base, args.out, args.epochs, args.jobs, args.reuse)
+    if args.table == "inference":
+        return _write_inference(args, base, trained, command)
     val_rows = _evaluate(trained, [], base, True, "val")[0]
     if args.table == "paper":
         return _write_paper(args, base, trained, val_rows, command)

@@ -145,3 +145,27 @@ def test_levers_are_chosen_on_validation_and_only_the_lowest_is_tested(
     assert quarter["paper_ratio"] == pytest.approx(0.1344 / 0.0652)
     assert "<!-- results:hmb3_paper_tables -->" in doc.read_text()
     assert "<!-- results:hmb3_levers -->" in doc.read_text()  # the other section is kept
+
+
+@pytest.mark.data
+@pytest.mark.slow
+def test_inference_levers_choose_on_validation_and_read_the_winner_once(
+        hmb3_dir: Path, tmp_path: Path) -> None:
+    """``--table inference`` on 400 real frames, one epoch per seed."""
+    from invehicle.train.levers import main as levers_main
+
+    part = _copy_range(hmb3_dir, tmp_path / "part", 1000, 1400)
+    out, doc = tmp_path / "run", tmp_path / "results.md"
+    assert levers_main(["--table", "inference", "--data", str(part), "--out", str(out),
+                        "--doc", str(doc), "--epochs", "1", "--jobs", "1"]) == 0
+    record = json.loads((out / "inference_levers.json").read_text())
+    val = record["validation"]
+    assert {"single model (seed 0)", "mean of 3 seeds"} <= set(val)
+    assert record["winner"] == min(val, key=val.__getitem__)
+    assert list(record["test"]) == [record["winner"]]  # only the lowest is read on test
+    with (part / "labels.csv").open(newline="") as fh:
+        angles = [abs(float(r["steering_angle"])) for r in csv.DictReader(fh)]
+    largest = record["largest_abs_angle"]
+    assert largest["train"] == pytest.approx(max(angles[:220]), abs=1e-6)
+    assert max(largest.values()) == pytest.approx(max(angles), abs=1e-6)
+    assert "<!-- results:hmb3_inference_levers -->" in doc.read_text()
