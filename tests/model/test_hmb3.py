@@ -100,6 +100,18 @@ def test_the_results_suite_reports_test_frames_no_training_or_choice_touched(
     assert "HMB3_PARTS" in text and "on validation, where its epoch was chosen" in text
 
 
+def _levers(hmb3_dir: Path, tmp_path: Path, *options: str) -> tuple[Path, Path, Path]:
+    """``python -m invehicle.train.levers`` on frames 1000-1400, one epoch, one job:
+    (the frames' folder, the run folder, the results document)."""
+    from invehicle.train.levers import main as levers_main
+
+    part = _copy_range(hmb3_dir, tmp_path / "part", 1000, 1400)
+    out, doc = tmp_path / "run", tmp_path / "results.md"
+    assert levers_main(["--data", str(part), "--out", str(out), "--doc", str(doc),
+                        "--epochs", "1", "--jobs", "1", *options]) == 0
+    return part, out, doc
+
+
 @pytest.mark.data
 @pytest.mark.slow
 def test_levers_are_chosen_on_validation_and_only_the_lowest_is_tested(
@@ -107,11 +119,8 @@ def test_levers_are_chosen_on_validation_and_only_the_lowest_is_tested(
     """``python -m invehicle.train.levers`` on 400 real frames, one epoch, two levers."""
     from invehicle.train.levers import main as levers_main
 
-    part = _copy_range(hmb3_dir, tmp_path / "part", 1000, 1400)
-    doc, out = tmp_path / "results.md", tmp_path / "run"
-    assert levers_main(["--data", str(part), "--out", str(out), "--doc", str(doc),
-                        "--epochs", "1", "--jobs", "1",
-                        "--only", "baseline", "--only", "aggregate pool 4x8"]) == 0
+    part, out, doc = _levers(hmb3_dir, tmp_path, "--only", "baseline",
+                             "--only", "aggregate pool 4x8")
     record = json.loads((out / "levers.json").read_text())
     val = record["validation"]
     levers = ["baseline", "aggregate pool 4x8"]
@@ -152,12 +161,7 @@ def test_levers_are_chosen_on_validation_and_only_the_lowest_is_tested(
 def test_inference_levers_choose_on_validation_and_read_the_winner_once(
         hmb3_dir: Path, tmp_path: Path) -> None:
     """``--table inference`` on 400 real frames, one epoch per seed."""
-    from invehicle.train.levers import main as levers_main
-
-    part = _copy_range(hmb3_dir, tmp_path / "part", 1000, 1400)
-    out, doc = tmp_path / "run", tmp_path / "results.md"
-    assert levers_main(["--table", "inference", "--data", str(part), "--out", str(out),
-                        "--doc", str(doc), "--epochs", "1", "--jobs", "1"]) == 0
+    part, out, doc = _levers(hmb3_dir, tmp_path, "--table", "inference")
     record = json.loads((out / "inference_levers.json").read_text())
     val = record["validation"]
     assert {"single model (seed 0)", "mean of 3 seeds"} <= set(val)
