@@ -129,6 +129,9 @@ def add_subparser(subparsers) -> None:
     g.add_argument("--ema", type=fraction, default=0.0,
                    help="validate and keep an exponential moving average of the weights "
                         "with this decay per step (e.g. 0.99; default off)")
+    g.add_argument("--photometric", type=fraction, default=0.0, metavar="S",
+                   help="brightness and contrast jitter per clip (frame for PilotNet): "
+                        "contrast x [1-S, 1+S], brightness +- S x 128 (default 0: off)")
     g.add_argument("--max-batches", type=nonneg_int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--threads", type=threads, help="torch threads (default: all cores)")
     p.add_argument("--resume", nargs="?", const="auto", metavar="CKPT",
@@ -188,7 +191,8 @@ def run(args: argparse.Namespace) -> int:
                          batch=args.batch, frame_batch=args.frame_batch,
                          clip_grad=args.clip_grad, aux_weight=args.aux_weight,
                          run_windows=args.run_windows, mirror=mirror, mirror_phases=phases,
-                         seed=args.seed, max_batches=args.max_batches, ema=args.ema)
+                         seed=args.seed, max_batches=args.max_batches, ema=args.ema,
+                         photometric=args.photometric)
     resume = None
     if args.resume:
         resume = args.out / "last.pt" if args.resume == "auto" else Path(args.resume)

@@ -81,6 +81,9 @@ LEVERS = [
     (Entry("aggregate pool 4x8", overrides={"aggregate_pool": (4, 8)}),
      "every scale average-pooled to at most 4x8 before its FC-128 (smaller heads)"),
     (Entry("lr 1e-4", recipe=replace(DS_RECIPE, lr=1e-4)), "the paper's learning rate"),
+    (Entry("photometric 0.2", recipe=replace(DS_RECIPE, photometric=0.2)),
+     "brightness and contrast jitter per clip, strength 0.2 (contrast x 0.8-1.2, brightness "
+     "+-26 levels)"),
 ]
 
 

@@ -62,6 +62,7 @@ class TrainConfig:
     seed: int = 0
     max_batches: int = 0           # cap per epoch, 0 = no cap (smoke tests)
     ema: float = 0.0               # exponential moving average of the weights (0 = off)
+    photometric: float = 0.0       # brightness/contrast jitter strength (0 = off; tasks.py)
 
     def __post_init__(self) -> None:
         self.mirror_phases = tuple(int(v) for v in self.mirror_phases)  # type: ignore[assignment]
@@ -80,6 +81,8 @@ class TrainConfig:
                                  f"{getattr(self, name)!r}")
         if not 0.0 <= self.ema < 1.0:
             raise ModelError("train: ema must be in [0, 1)")
+        if not 0.0 <= self.photometric < 1.0:
+            raise ModelError("train: photometric must be in [0, 1)")
 
 
 @dataclass
@@ -107,6 +110,7 @@ class Trainer:
             model.feedback_mask.copy_(norm.tensors()[2] * fed)
         self.task = make_task(model, norm, batch=cfg.batch, frame_batch=cfg.frame_batch,
                               run_windows=cfg.run_windows, aux_weight=cfg.aux_weight,
+                              photometric=cfg.photometric,
                               rank=ddp.rank if ddp else 0, world=ddp.world if ddp else 1)
         self.module = wrap(self.task.module, ddp)
         self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

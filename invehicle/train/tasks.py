@@ -19,9 +19,10 @@ from ..data.clips import Sequence, clip_streams
 from ..model.deep_steering import DeepSteering
 from ..model.norm import Normaliser
 from ..model.preprocess import to_tensor
+from ..model.streaming import preprocess_of
 from .objective import FrameLoss, TwoUnroll, UnrollStates
 
-__all__ = ["ClipTask", "FrameTask", "make_task"]
+__all__ = ["ClipTask", "FrameTask", "make_task", "photometric"]
 
 
 @dataclass
@@ -30,12 +31,37 @@ class _Shard:
     world: int = 1
 
 
+def photometric(frames: np.ndarray, strength: float, rng: np.random.Generator,
+                luma_only: bool) -> np.ndarray:
+    """Brightness and contrast jitter, one draw per leading item (a clip or a frame), so a
+    clip keeps one look over its 15 frames: x -> clip(m + g (x - m) + b, 0, 255), m the item's
+    mean, g in [1 - s, 1 + s] (contrast), b in [-s, s] x 128 (brightness). The angle is left as
+    it is: exposure changes how a road looks, not where it goes. YUV frames (PilotNet's) change
+    in Y only, RGB in all channels alike."""
+    n = frames.shape[0]
+    shape = (n,) + (1,) * (frames.ndim - 1)
+    gain = rng.uniform(1.0 - strength, 1.0 + strength, n).astype(np.float32).reshape(shape)
+    bias = (rng.uniform(-strength, strength, n) * 128.0).astype(np.float32).reshape(shape)
+    x = frames.astype(np.float32)
+    part = x[..., :1] if luma_only else x
+    mean = part.reshape(n, -1).mean(axis=1).reshape(shape)
+    part[...] = np.clip(mean + gain * (part - mean) + bias, 0.0, 255.0)
+    return np.rint(x).astype(np.uint8)
+
+
+def _jitter_rng(rng: np.random.Generator) -> np.random.Generator:
+    """A generator for the jitter that leaves ``rng`` (the batches' draws) untouched, so a
+    recipe with the jitter sees the same clips in the same order as one without it."""
+    return np.random.default_rng(rng.bit_generator.seed_seq.spawn(1)[0])
+
+
 class ClipTask:
     """Truncated BPTT over parallel streams of consecutive 15-frame clips, two unrolls."""
 
     def __init__(self, model: DeepSteering, norm: Normaliser, batch: int, run_windows: int,
-                 aux_weight: float, shard: _Shard) -> None:
+                 aux_weight: float, shard: _Shard, jitter: float = 0.0) -> None:
         self.model, self.norm, self.batch, self.shard = model, norm, batch, shard
+        self.jitter = jitter
         self.run_windows = run_windows
         self.module: nn.Module = TwoUnroll(model, aux_weight)
         self.states: UnrollStates | None = None
@@ -44,10 +70,14 @@ class ClipTask:
         cfg = self.model.config
         self.states = None
         lo = self.shard.rank * self.batch
+        jitter = _jitter_rng(rng) if self.jitter else None
         for b in clip_streams(seqs, cfg.clip_frames, cfg.receptive_frames,
                               self.batch * self.shard.world, self.run_windows, rng):
             fed = b.labels if b.feedback is None else b.feedback
-            yield (b.frames[lo:lo + self.batch], b.labels[lo:lo + self.batch],
+            frames = b.frames[lo:lo + self.batch]
+            if jitter is not None:
+                frames = photometric(frames, self.jitter, jitter, luma_only=False)
+            yield (frames, b.labels[lo:lo + self.batch],
                    b.reset[lo:lo + self.batch], fed[lo:lo + self.batch])
 
     def count(self, seqs: list[Sequence]) -> int:
@@ -76,8 +106,10 @@ class ClipTask:
 class FrameTask:
     """Single frames shuffled within the training sequences (never across the split)."""
 
-    def __init__(self, model: nn.Module, norm: Normaliser, batch: int, shard: _Shard) -> None:
+    def __init__(self, model: nn.Module, norm: Normaliser, batch: int, shard: _Shard,
+                 jitter: float = 0.0) -> None:
         self.model, self.norm, self.batch, self.shard = model, norm, batch, shard
+        self.jitter = jitter
         self.module: nn.Module = FrameLoss(model)
 
     def batches(self, seqs: list[Sequence], rng: np.random.Generator) -> Iterator[Any]:
@@ -85,9 +117,13 @@ class FrameTask:
                           if np.isfinite(s.labels[j, 2])])
         order = rng.permutation(len(index))
         step = self.batch * self.shard.world
+        jitter = _jitter_rng(rng) if self.jitter else None
+        luma = preprocess_of(self.model).colour == "yuv"
         for a in range(0, len(order) - step + 1, step):
             pick = index[order[a:a + step]][self.shard.rank::self.shard.world]
             frames = np.stack([seqs[i].frames[j] for i, j in pick])
+            if jitter is not None:
+                frames = photometric(frames, self.jitter, jitter, luma_only=luma)
             angle = np.array([seqs[i].labels[j, 2] for i, j in pick])
             yield frames, angle
 
@@ -103,8 +139,9 @@ class FrameTask:
 
 
 def make_task(model: nn.Module, norm: Normaliser, *, batch: int, frame_batch: int,
-              run_windows: int, aux_weight: float, rank: int = 0, world: int = 1):
+              run_windows: int, aux_weight: float, photometric: float = 0.0, rank: int = 0,
+              world: int = 1):
     shard = _Shard(rank, world)
     if isinstance(model, DeepSteering):
-        return ClipTask(model, norm, batch, run_windows, aux_weight, shard)
-    return FrameTask(model, norm, frame_batch, shard)
+        return ClipTask(model, norm, batch, run_windows, aux_weight, shard, photometric)
+    return FrameTask(model, norm, frame_batch, shard, photometric)
