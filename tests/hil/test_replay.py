@@ -29,7 +29,7 @@ from invehicle.runtime.report import read_table
 from invehicle.vehicle.stream import StateStream, decode_log
 
 from .conftest import note
-from .helpers import PROFILE, Procs, bus_spec, cli
+from .helpers import PROFILE, Procs, bus_spec, cli, transitions
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
 
@@ -73,7 +73,12 @@ def test_the_runtime_takes_the_replay_for_a_live_car(replay):
          f"{received} of {published} frames received, {camera.get('dropped', 0)} dropped by "
          f"the newest-only stream, {sync.get('late', 0)} late; exits {s['faults']}")
     assert s["final"] and s["engaged_s"] > 0.0, s["faults"]
-    assert set(s["faults"]) <= ALLOWED_EXITS, s["faults"]
+    exits = dict(s["faults"])
+    # the test's own SIGINT, if it came while the runtime was still READY or ENGAGED (within
+    # the state timeout of the replay's last frame): the run's last transition, and only once
+    if exits.get("shutdown") == 1 and transitions(replay["run"])[-1]["reason"] == "shutdown":
+        del exits["shutdown"]
+    assert set(exits) <= ALLOWED_EXITS, s["faults"]
     # every published frame between the first and the last the runtime got is accounted for
     assert 0 < received == camera["received"] <= published, (received, camera, published)
     assert np.all(np.diff(seqs) > 0) and len(seqs) <= received, "frames out of order"
