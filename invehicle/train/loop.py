@@ -110,7 +110,7 @@ class Trainer:
             model.feedback_mask.copy_(norm.tensors()[2] * fed)
         self.task = make_task(model, norm, batch=cfg.batch, frame_batch=cfg.frame_batch,
                               run_windows=cfg.run_windows, aux_weight=cfg.aux_weight,
-                              photometric=cfg.photometric,
+                              jitter=cfg.photometric,
                               rank=ddp.rank if ddp else 0, world=ddp.world if ddp else 1)
         self.module = wrap(self.task.module, ddp)
         self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

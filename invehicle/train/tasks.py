@@ -139,9 +139,10 @@ class FrameTask:
 
 
 def make_task(model: nn.Module, norm: Normaliser, *, batch: int, frame_batch: int,
-              run_windows: int, aux_weight: float, photometric: float = 0.0, rank: int = 0,
+              run_windows: int, aux_weight: float, jitter: float = 0.0, rank: int = 0,
               world: int = 1):
+    """``jitter``: the :func:`photometric` strength (TrainConfig.photometric; 0 = off)."""
     shard = _Shard(rank, world)
     if isinstance(model, DeepSteering):
-        return ClipTask(model, norm, batch, run_windows, aux_weight, shard, photometric)
-    return FrameTask(model, norm, frame_batch, shard, photometric)
+        return ClipTask(model, norm, batch, run_windows, aux_weight, shard, jitter)
+    return FrameTask(model, norm, frame_batch, shard, jitter)
