@@ -14,13 +14,15 @@ docs/sim.md). The steps:
    INTER_AREA at JPEG quality 90, as the shared HMB_3 frames were made, and a labels.csv of the
    steering-wheel angle the car measured at the frame (the human's, as HMB_3's labels are; no
    speed or torque, which HMB_3 lacks, so the pretrained and the HMB_3 networks feed back and
-   learn the same fields);
-3. pretrain the released HMB_3 Deep Steering recipe (cpu preset, heads pooled to 4x8) on the
-   views, its epoch chosen on held-out ends of the generated drives;
+   learn the same fields); and a second view of the same drives through randomised cameras
+   (:mod:`.camera_response`: a new exposure, tone curve, saturation, white balance, blur,
+   noise and JPEG quality every minute of drive);
+3. pretrain the released HMB_3 Deep Steering recipe (cpu preset, heads pooled to 4x8) on each
+   set of views, its epoch chosen on held-out ends of the generated drives;
 4. on HMB_3's three fixed parts (:data:`~.results.HMB3_PARTS`): the same recipe from scratch
-   and fine-tuned from the pretrained network (``train --init``: its weights and output
-   statistics), each with its epoch chosen on the validation part; plus the pretrained network
-   unchanged (sim only). All three are reported on validation and test: no row is chosen from
+   and fine-tuned from each pretrained network (``train --init``: its weights and output
+   statistics), each with its epoch chosen on the validation part; plus the pretrained networks
+   unchanged (sim only). All are reported on validation and test: no row is chosen from
    this table, so every test figure is a result.
 
 Writes docs/results.md's ``hmb3_sim_to_real`` section, ``OUT/sim_to_real.json`` and a figure of
@@ -53,6 +55,7 @@ from ..errors import ConfigError, DataError
 from ..model.checkpoint import load_model
 from ..paths import project_root, shared_data_dir
 from ..sim.sweep import parse_seeds
+from .camera_response import ResponseSchedule
 from .report import _fmt
 from .results import (
     DS_RECIPE,
@@ -80,12 +83,18 @@ _DONE = ".complete"     # written last into a view: a folder without it is an in
 SCRATCH = "from scratch"
 FINE_TUNED = "sim-pretrained, fine-tuned"
 SIM_ONLY = "sim-pretrained, not fine-tuned"
+FINE_TUNED_RC = "sim-pretrained with randomised camera, fine-tuned"
+SIM_ONLY_RC = "sim-pretrained with randomised camera, not fine-tuned"
 
 
 def udacity_view(drive: Path, out: Path, *, size: tuple[int, int] = VIEW_SIZE,
-                 quality: int = VIEW_QUALITY) -> int:
+                 quality: int = VIEW_QUALITY, camera_seed: int | None = None) -> int:
     """Write ``drive`` as a Udacity-layout folder ``out`` (frames/<ns>.jpg, labels.csv of
     frame_id and steering_angle); returns the frames written.
+
+    ``camera_seed``: pass every frame, after the downscale, through a randomised camera
+    (:class:`~.camera_response.ResponseSchedule`, a new response per minute of drive, each
+    with its own JPEG quality instead of ``quality``); the responses go to camera.json.
 
     Frames whose capture has no measured angle yet (the first CAN value comes after them) are
     left out and counted in the log: the Udacity loader then starts the sequence later. ``out``
@@ -110,6 +119,7 @@ def udacity_view(drive: Path, out: Path, *, size: tuple[int, int] = VIEW_SIZE,
     tmp = out.with_name(f".tmp-{out.name}")
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / "frames").mkdir(parents=True)
+    schedule = None if camera_seed is None else ResponseSchedule(camera_seed, int(times[0]))
     rows = []
     for t, angle in tqdm(zip(times[keep], angles[keep], strict=True), total=int(keep.sum()),
                          desc=f"view {drive.name}", unit="frame", leave=False):
@@ -117,7 +127,10 @@ def udacity_view(drive: Path, out: Path, *, size: tuple[int, int] = VIEW_SIZE,
         if image is None:
             raise DataError(f"{src.frame_path(int(t))}: unreadable frame")
         small = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-        ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        q = quality
+        if schedule is not None:
+            small, q = schedule.apply(small, int(t))
+        ok, jpeg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, q])
         if not ok:
             raise DataError(f"{drive}: JPEG encoding failed for frame {int(t)}")
         (tmp / "frames" / f"{int(t)}.jpg").write_bytes(jpeg.tobytes())
@@ -126,6 +139,10 @@ def udacity_view(drive: Path, out: Path, *, size: tuple[int, int] = VIEW_SIZE,
         writer = csv.writer(fh)
         writer.writerow(["frame_id", "steering_angle"])
         writer.writerows(rows)
+    if schedule is not None:
+        (tmp / "camera.json").write_text(json.dumps(
+            {"seed": camera_seed, "stretch_s": schedule.stretch_ns / 1e9,
+             "responses": schedule.used()}, indent=1) + "\n")
     (tmp / _DONE).write_text(f"{drive}\n")
     tmp.rename(out)
     return len(rows)
@@ -148,20 +165,35 @@ def _generate(seeds: list[int], minutes: float, out: Path, jobs: int, reuse: boo
     return drives
 
 
-def _views(drives: list[Path], out: Path, reuse: bool) -> list[Path]:
+def _views(drives: list[Path], seeds: list[int], out: Path, reuse: bool,
+           randomised: bool) -> list[Path]:
+    """The Udacity-layout views of the drives: as rendered, or (``randomised``) through a
+    camera drawn from the drive's seed (camera_response)."""
     views = []
-    for drive in drives:
-        view = out / "views" / drive.name
+    for drive, seed in zip(drives, seeds, strict=True):
+        view = out / ("views_randomised_camera" if randomised else "views") / drive.name
         if not (reuse and (view / _DONE).is_file()):
-            n = udacity_view(drive, view)
+            n = udacity_view(drive, view, camera_seed=seed if randomised else None)
             log.info("%s: %d frames at %dx%d", view, n, *VIEW_SIZE)
         views.append(view)
     return views
 
 
-def _sim_only(pretrained: Trained) -> Trained:
+def _sim_only(pretrained: Trained, name: str) -> Trained:
     """The pretrained network as it is, as a row of the HMB_3 table (no HMB_3 frame trained it)."""
-    return replace(pretrained, entry=Entry(SIM_ONLY, overrides=HMB3_DS_OVERRIDES))
+    return replace(pretrained, entry=Entry(name, overrides=HMB3_DS_OVERRIDES))
+
+
+SIM_ROWS = (SIM_ONLY, SIM_ONLY_RC)
+
+
+def _pretrain(views: list[Path], out: Path, name: str, epochs: int, reuse: bool) -> Trained:
+    """The released HMB_3 recipe on generated views, its epoch chosen on their held-out ends."""
+    sim = TrainRequest(data=[f"udacity:{v}" for v in views], out=out, val_fraction=0.1,
+                       overrides=dict(HMB3_DS_OVERRIDES))
+    entry = Entry(name, recipe=replace(DS_RECIPE, epochs=epochs), overrides=HMB3_DS_OVERRIDES)
+    (trained,) = _train_all([entry], sim, out, None, 1, reuse)
+    return trained
 
 
 def _table(val_rows, test_rows, trained: dict[str, Trained]) -> list[str]:
@@ -172,11 +204,13 @@ def _table(val_rows, test_rows, trained: dict[str, Trained]) -> list[str]:
              "validation RMSE (rad) | validation x Zero | best epoch | train time |",
              "|---|---|---:|---:|---:|---:|---:|---:|"]
     what = {SCRATCH: "training part", FINE_TUNED: "training part, after the generated drives",
-            SIM_ONLY: "none (generated drives only)"}
+            SIM_ONLY: "none (generated drives only)",
+            FINE_TUNED_RC: "training part, after the generated drives with randomised camera",
+            SIM_ONLY_RC: "none (generated drives with randomised camera only)"}
     for r in test_rows:
         t = trained.get(r.name)
         epoch = f"{t.summary['best_epoch']}/{t.summary['epochs']}" if t else ""
-        seconds = f"{t.seconds / 60:.1f} min" if t and r.name != SIM_ONLY else ""
+        seconds = f"{t.seconds / 60:.1f} min" if t and r.name not in SIM_ROWS else ""
         lines.append(f"| {r.name} | {what.get(r.name, 'baseline, not trained')} | "
                      f"{_fmt(test[r.name])} | {test_x.get(r.name, '')} | "
                      f"{_fmt(val.get(r.name))} | {val_x.get(r.name, '')} | {epoch} | {seconds} |")
@@ -211,33 +245,38 @@ def main(argv: list[str] | None = None) -> int:
                             shlex.join([a for a in given if a != "--reuse"])]).rstrip()
         start = time.monotonic()
         drives = _generate(seeds, args.minutes, args.out, args.jobs, args.reuse)
-        views = _views(drives, args.out, args.reuse)
+        views = _views(drives, seeds, args.out, args.reuse, randomised=False)
+        views_rc = _views(drives, seeds, args.out, args.reuse, randomised=True)
         prepared = time.monotonic() - start
-        sim = TrainRequest(data=[f"udacity:{v}" for v in views], out=args.out,
-                           val_fraction=0.1, overrides=dict(HMB3_DS_OVERRIDES))
-        pretrain = Entry("pretrain", recipe=replace(DS_RECIPE, epochs=args.pretrain_epochs),
-                         overrides=HMB3_DS_OVERRIDES)
-        (pretrained,) = _train_all([pretrain], sim, args.out, None, 1, args.reuse)
+        pretrained, pretrained_rc = (
+            _pretrain(v, args.out, name, args.pretrain_epochs, args.reuse)
+            for v, name in ((views, "pretrain"), (views_rc, "pretrain randomised camera")))
         hmb3 = TrainRequest(data=[f"udacity:{args.data}"], out=args.out,
                             val_fraction=HMB3_PARTS[1], test_fraction=HMB3_PARTS[2])
         entries = [Entry(SCRATCH, overrides=HMB3_DS_OVERRIDES),
                    Entry(FINE_TUNED, overrides=HMB3_DS_OVERRIDES,
-                         request={"init": pretrained.ckpt})]
+                         request={"init": pretrained.ckpt}),
+                   Entry(FINE_TUNED_RC, overrides=HMB3_DS_OVERRIDES,
+                         request={"init": pretrained_rc.ckpt})]
         runs = _train_all(entries, hmb3, args.out / "hmb3", args.epochs, args.jobs, args.reuse)
     except (ConfigError, DataError, subprocess.CalledProcessError) as exc:
         sys.stderr.write(f"sim2real: {exc}\n")
         return 2
-    rows = [*runs, _sim_only(pretrained)]
+    rows = [*runs, _sim_only(pretrained, SIM_ONLY), _sim_only(pretrained_rc, SIM_ONLY_RC)]
     val_rows = _evaluate(rows, [], hmb3, True, "val")[0]
     test_rows, preds, seqs = _evaluate(rows, [], hmb3, True, "test")
     frames = pretrained.summary["train_frames"]
     model, _ = load_model(pretrained.ckpt)
     params = sum(q.numel() for q in model.parameters())
     figure = _figure(args.doc.parent / "hmb3_sim_to_real.png", preds, seqs,
-                     [SCRATCH, FINE_TUNED], "HMB_3 test part: from scratch vs sim-pretrained")
+                     [SCRATCH, FINE_TUNED, FINE_TUNED_RC],
+                     "HMB_3 test part: from scratch vs sim-pretrained")
     test = {r.name: r.rmse for r in test_rows}
     val = {r.name: r.rmse for r in val_rows}
-    better = val[FINE_TUNED] < val[SCRATCH]
+    verdicts = [f"{'ahead' if val[n] < val[SCRATCH] else 'behind'} with {what} camera "
+                f"({_fmt(val[n])} against {_fmt(val[SCRATCH])} from scratch; on test "
+                f"{_fmt(test[n])} against {_fmt(test[SCRATCH])})"
+                for n, what in ((FINE_TUNED, "the rendered"), (FINE_TUNED_RC, "a randomised"))]
     lines = ["## HMB_3: sim-to-real pretraining", "",
              f"Made {_dt.date.today().isoformat()} on {machine()} (no GPU), under nice, by:", "",
              "```sh", command, "```", "",
@@ -248,14 +287,17 @@ def main(argv: list[str] | None = None) -> int:
              f"parameters), {args.pretrain_epochs} epochs, best epoch "
              f"{pretrained.summary['best_epoch']} on held-out ends of the drives, "
              f"{pretrained.seconds / 60:.1f} min on both cores (rendering and views "
-             f"{prepared / 60:.1f} min). Then HMB3_PARTS as in the tables above: the training "
+             f"{prepared / 60:.1f} min). The randomised-camera pretraining is the same, on the "
+             "same drives, each minute of drive through a camera response drawn from its seed "
+             "(exposure, gamma, contrast, saturation, white balance, blur, read noise, JPEG "
+             "quality: invehicle/train/camera_response.py, views_randomised_camera/*/camera.json"
+             f"); best epoch {pretrained_rc.summary['best_epoch']}, "
+             f"{pretrained_rc.seconds / 60:.1f} min. Then HMB3_PARTS as in the tables above: the training "
              "part trains (from the pretrained weights, or from scratch), the validation part "
              "chooses each run's epoch, the test part reports. No row is chosen from this "
              "table, so every test figure is a result.", "",
              *_table(val_rows, test_rows, {t.entry.name: t for t in rows}), "",
-             f"On validation, pretraining is {'ahead' if better else 'behind'} "
-             f"({_fmt(val[FINE_TUNED])} against {_fmt(val[SCRATCH])} from scratch); on test "
-             f"{_fmt(test[FINE_TUNED])} against {_fmt(test[SCRATCH])}.", "",
+             f"On validation, pretraining is {verdicts[0]}; {verdicts[1]}.", "",
              f"![HMB_3 test part: from scratch vs sim-pretrained]({figure.name})", ""]
     write_section(args.doc, "hmb3_sim_to_real", "\n".join(lines))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -264,11 +306,14 @@ def main(argv: list[str] | None = None) -> int:
          "seeds": seeds, "minutes": args.minutes, "pretrain_frames": frames,
          "pretrain_best_epoch": pretrained.summary["best_epoch"],
          "pretrain_val_rmse": pretrained.summary["best_val_rmse"],
+         "pretrain_randomised_camera_best_epoch": pretrained_rc.summary["best_epoch"],
+         "pretrain_randomised_camera_val_rmse": pretrained_rc.summary["best_val_rmse"],
          "validation": val, "test": test,
          "best_epoch": {t.entry.name: t.summary["best_epoch"] for t in runs}},
         indent=2, allow_nan=False, default=lambda v: None) + "\n")
     sys.stdout.write("\n".join(lines) + "\n")
-    return 0 if all(math.isfinite(test[n]) for n in (SCRATCH, FINE_TUNED, SIM_ONLY)) else 1
+    names = (SCRATCH, FINE_TUNED, SIM_ONLY, FINE_TUNED_RC, SIM_ONLY_RC)
+    return 0 if all(math.isfinite(test[n]) for n in names) else 1
 
 
 if __name__ == "__main__":

@@ -15,7 +15,16 @@ from invehicle.data.drive import open_drive
 from invehicle.data.drives import drive_labels
 from invehicle.errors import ConfigError
 from invehicle.model.checkpoint import load_checkpoint
-from invehicle.train.sim2real import FINE_TUNED, SCRATCH, SIM_ONLY, VIEW_SIZE, main, udacity_view
+from invehicle.train.sim2real import (
+    FINE_TUNED,
+    FINE_TUNED_RC,
+    SCRATCH,
+    SIM_ONLY,
+    SIM_ONLY_RC,
+    VIEW_SIZE,
+    main,
+    udacity_view,
+)
 
 from .test_hmb3 import _copy_range
 
@@ -30,7 +39,7 @@ def test_pretrained_and_from_scratch_on_the_same_parts(hmb3_dir: Path, tmp_path:
             "--epochs", "1", "--out", str(out), "--doc", str(doc), "--jobs", "1"]
     assert main(args) == 0
     record = json.loads((out / "sim_to_real.json").read_text())
-    rows = {"Zero", "Mean", SCRATCH, FINE_TUNED, SIM_ONLY, "Hold"}
+    rows = {"Zero", "Mean", SCRATCH, FINE_TUNED, SIM_ONLY, FINE_TUNED_RC, SIM_ONLY_RC, "Hold"}
     assert set(record["validation"]) == rows and set(record["test"]) == rows
     assert all(math.isfinite(v) for v in record["test"].values())
     # the test part is the last frames of the timeline: Zero recomputed from labels.csv
@@ -52,15 +61,27 @@ def test_pretrained_and_from_scratch_on_the_same_parts(hmb3_dir: Path, tmp_path:
                 assert labels[int(t)] == angle
         image = cv2.imread(str(view / "frames" / f"{next(iter(labels))}.jpg"))
         assert (image.shape[1], image.shape[0]) == VIEW_SIZE
+        # the randomised-camera view: the same frames and labels, other pixels, a record
+        rc = out / "views_randomised_camera" / f"seed_{seed}"
+        assert (rc / "labels.csv").read_bytes() == (view / "labels.csv").read_bytes()
+        record_rc = json.loads((rc / "camera.json").read_text())
+        assert record_rc["seed"] == seed and len(record_rc["responses"]) == 1  # 6 s: 1 stretch
+        other = cv2.imread(str(rc / "frames" / f"{next(iter(labels))}.jpg"))
+        assert other.shape == image.shape
+        assert np.abs(other.astype(int) - image.astype(int)).mean() > 2.0
 
     # the fine-tuned run started from the pretrained network: it keeps its output statistics
     pretrained = load_checkpoint(out / "pretrain" / "best.pt").norm
     assert load_checkpoint(out / "hmb3" / "sim-pretrained,_fine-tuned" / "best.pt").norm == \
         pretrained
     assert load_checkpoint(out / "hmb3" / "from_scratch" / "best.pt").norm != pretrained
+    assert load_checkpoint(
+        out / "hmb3" / "sim-pretrained_with_randomised_camera,_fine-tuned" / "best.pt").norm \
+        == load_checkpoint(out / "pretrain_randomised_camera" / "best.pt").norm
     assert pretrained.labelled == (False, False, True)  # the angle only, as HMB_3 has
     text = doc.read_text()
     assert "<!-- results:hmb3_sim_to_real -->" in text and "sim-pretrained, fine-tuned" in text
+    assert FINE_TUNED_RC in text and "a randomised camera" in text
 
     # --reuse trains nothing again and gives the same figures
     assert main([*args, "--reuse"]) == 0
