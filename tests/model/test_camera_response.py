@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
+from invehicle.paths import project_root
 from invehicle.train.camera_response import RANGES, CameraResponse, ResponseSchedule
+from invehicle.train.results import HMB3_PARTS
 
 
 @pytest.fixture(scope="module")
@@ -86,3 +93,30 @@ def test_the_schedule_changes_camera_per_stretch_and_repeats(frame: np.ndarray) 
 def test_noise_without_a_generator_is_refused(frame: np.ndarray) -> None:
     with pytest.raises(ValueError, match="generator"):
         CameraResponse(noise_sigma=1.0).apply(frame, None)
+
+
+@pytest.mark.data
+def test_the_stats_tool_compares_the_real_training_part(hmb3_dir: Path, tmp_path: Path) -> None:
+    """tools/camera_stats.py: HMB_3's training part only, the views, and their randomised
+    copies; a JSON it writes new and never over a file it did not create."""
+    view = tmp_path / "view"
+    (view / "frames").mkdir(parents=True)
+    for k, src in enumerate(sorted((hmb3_dir / "frames").glob("*.jpg"))[-40:]):
+        flat = cv2.imread(str(src)) // 2 + 60  # a duller camera than the real one
+        cv2.imwrite(str(view / "frames" / f"{1000 + k}.jpg"), flat)
+    tool = project_root() / "tools" / "camera_stats.py"
+    out = tmp_path / "stats.json"
+    run = subprocess.run([sys.executable, str(tool), str(view), "--hmb3", str(hmb3_dir),
+                          "--json", str(out)], capture_output=True, text=True, check=True)
+    assert "| luma |" in run.stdout
+    record = json.loads(out.read_text())
+    n_train = int(len(list((hmb3_dir / "frames").glob("*.jpg"))) * HMB3_PARTS[0])
+    assert record["frames"]["HMB_3 training part"] == len(range(0, n_train, 10))
+    assert record["frames"]["generated views"] == 4
+    stats = record["stats"]
+    assert stats["generated views"]["contrast"]["mean"] < stats["HMB_3 training part"][
+        "contrast"]["mean"]
+    again = subprocess.run([sys.executable, str(tool), str(view), "--hmb3", str(hmb3_dir),
+                            "--json", str(out)], capture_output=True, text=True)
+    assert again.returncode != 0 and "not overwritten" in again.stderr
+    assert json.loads(out.read_text()) == record
