@@ -106,9 +106,12 @@ def test_the_stats_tool_compares_the_real_training_part(hmb3_dir: Path, tmp_path
         cv2.imwrite(str(view / "frames" / f"{1000 + k}.jpg"), flat)
     tool = project_root() / "tools" / "camera_stats.py"
     out = tmp_path / "stats.json"
+    sheet = tmp_path / "sheet.png"
     run = subprocess.run([sys.executable, str(tool), str(view), "--hmb3", str(hmb3_dir),
-                          "--json", str(out)], capture_output=True, text=True, check=True)
+                          "--json", str(out), "--sheet", str(sheet)], capture_output=True,
+                         text=True, check=True)
     assert "| luma |" in run.stdout
+    assert cv2.imread(str(sheet)).shape == (3 * 192, 5 * 256, 3)
     record = json.loads(out.read_text())
     n_train = int(len(list((hmb3_dir / "frames").glob("*.jpg"))) * HMB3_PARTS[0])
     assert record["frames"]["HMB_3 training part"] == len(range(0, n_train, 10))
