@@ -1,26 +1,28 @@
 """Randomised camera responses for generated frames: domain randomisation of the sensor.
 
 The renderer draws its world through one idealised camera: every generated drive has the
-same tone curve, saturation and white balance. Measured on the shared HMB_3 frames'
-*training part* (every 10th frame, 2026-12-22) against generated 320x240 views:
+same tone curve, saturation and white balance. ``tools/camera_stats.py`` compares the shared
+HMB_3 frames' *training part* (every 10th frame) with the sim-to-real run's generated views
+(16 drives of 5 min, every 10th frame, 320x240), 2026-12-22; mean +- std (5-95%):
 
-==================  ===============  =================
-statistic           HMB_3 training   generated views
-==================  ===============  =================
-mean luma           84.6 +- 13.1     103.9 +- 11.8
-luma std (contrast) 65.9 +- 11.9     54.1 +- 11.8
-mean saturation     69.2 +- 26.8     48.7 +- 8.1
-mean B / mean G     1.03 +- 0.14     1.01 +- 0.04
-==================  ===============  =================
+===================  ======================  ======================  ======================
+statistic            HMB_3 training part     generated views         randomised camera
+===================  ======================  ======================  ======================
+mean luma            85.8 +- 13.0 (63-104)   92.2 +- 13.6 (74-115)   79.8 +- 22.7 (43-117)
+luma std (contrast)  65.0 +- 11.6 (51-89)    43.5 +- 10.6 (30-65)    49.6 +- 14.3 (30-77)
+mean saturation      66.1 +- 27.4 (33-110)   56.5 +- 11.6 (36-71)    88.6 +- 31.3 (44-149)
+mean B / mean G      1.03 +- 0.13 (0.91-1.34) 1.04 +- 0.05 (0.94-1.11) 1.09 +- 0.14 (0.90-1.33)
+===================  ======================  ======================  ======================
 
 The real camera is darker, harder and more saturated, and its colour balance moves far more.
 Rather than fitting one look (which would tune the world to frames a model is judged on), a
-:class:`CameraResponse` is drawn per stretch of drive from ranges that cover both columns
-(Tobin et al. 2017, domain randomisation): exposure, gamma, contrast, saturation, white
-balance, blur, read noise and JPEG quality. A pretrained network then cannot rely on any one
-of them. Only training-part statistics chose the ranges: drawn over the same generated views,
-the 5-95% spans are luma 58-123, contrast 41-91, saturation 38-138 and B/G 0.9-1.2, against
-HMB_3's 63-104, 51-89, 33-110 and 0.9-1.3.
+:class:`CameraResponse` is drawn per stretch of drive from wide ranges (Tobin et al. 2017,
+domain randomisation): exposure, gamma, contrast, saturation, white balance, blur, read noise
+and JPEG quality. A pretrained network then cannot rely on any one of them. Only
+training-part statistics chose the ranges (on a few short drives, before the run above): the
+randomised views now span HMB_3's luma and colour balance, overshoot its saturation, and still
+fall short of its contrast, much of which is scene content (dark forest against bright sky)
+rather than the camera.
 
 Written here because the project's dependencies have no camera-response model; the pixel work
 is one ``cv2.LUT`` (exposure, white balance, gamma and contrast folded into a table per
