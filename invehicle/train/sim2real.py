@@ -187,13 +187,15 @@ def _sim_only(pretrained: Trained, name: str) -> Trained:
 SIM_ROWS = (SIM_ONLY, SIM_ONLY_RC)
 
 
-def _pretrain(views: list[Path], out: Path, name: str, epochs: int, reuse: bool) -> Trained:
-    """The released HMB_3 recipe on generated views, its epoch chosen on their held-out ends."""
-    sim = TrainRequest(data=[f"udacity:{v}" for v in views], out=out, val_fraction=0.1,
-                       overrides=dict(HMB3_DS_OVERRIDES))
-    entry = Entry(name, recipe=replace(DS_RECIPE, epochs=epochs), overrides=HMB3_DS_OVERRIDES)
-    (trained,) = _train_all([entry], sim, out, None, 1, reuse)
-    return trained
+def _pretrain(view_sets: dict[str, list[Path]], out: Path, epochs: int, jobs: int,
+              reuse: bool) -> list[Trained]:
+    """The released HMB_3 recipe on each set of generated views (name -> views), side by side
+    in ``jobs`` processes, each epoch chosen on the views' held-out ends."""
+    sim = TrainRequest(data=[], out=out, val_fraction=0.1, overrides=dict(HMB3_DS_OVERRIDES))
+    entries = [Entry(name, recipe=replace(DS_RECIPE, epochs=epochs), overrides=HMB3_DS_OVERRIDES,
+                     request={"data": [f"udacity:{v}" for v in views]})
+               for name, views in view_sets.items()]
+    return _train_all(entries, sim, out, None, jobs, reuse)
 
 
 def _table(val_rows, test_rows, trained: dict[str, Trained]) -> list[str]:
@@ -248,9 +250,9 @@ def main(argv: list[str] | None = None) -> int:
         views = _views(drives, seeds, args.out, args.reuse, randomised=False)
         views_rc = _views(drives, seeds, args.out, args.reuse, randomised=True)
         prepared = time.monotonic() - start
-        pretrained, pretrained_rc = (
-            _pretrain(v, args.out, name, args.pretrain_epochs, args.reuse)
-            for v, name in ((views, "pretrain"), (views_rc, "pretrain randomised camera")))
+        pretrained, pretrained_rc = _pretrain(
+            {"pretrain": views, "pretrain randomised camera": views_rc}, args.out,
+            args.pretrain_epochs, args.jobs, args.reuse)
         hmb3 = TrainRequest(data=[f"udacity:{args.data}"], out=args.out,
                             val_fraction=HMB3_PARTS[1], test_fraction=HMB3_PARTS[2])
         entries = [Entry(SCRATCH, overrides=HMB3_DS_OVERRIDES),
@@ -286,13 +288,14 @@ def main(argv: list[str] | None = None) -> int:
              f"the released HMB_3 recipe (cpu preset, heads pooled to 4x8, {params / 1e6:.2f}M "
              f"parameters), {args.pretrain_epochs} epochs, best epoch "
              f"{pretrained.summary['best_epoch']} on held-out ends of the drives, "
-             f"{pretrained.seconds / 60:.1f} min on both cores (rendering and views "
+             f"{pretrained.seconds / 60:.1f} min (rendering and views "
              f"{prepared / 60:.1f} min). The randomised-camera pretraining is the same, on the "
              "same drives, each minute of drive through a camera response drawn from its seed "
              "(exposure, gamma, contrast, saturation, white balance, blur, read noise, JPEG "
              "quality: invehicle/train/camera_response.py, views_randomised_camera/*/camera.json"
              f"); best epoch {pretrained_rc.summary['best_epoch']}, "
-             f"{pretrained_rc.seconds / 60:.1f} min. Then HMB3_PARTS as in the tables above: the training "
+             f"{pretrained_rc.seconds / 60:.1f} min ({args.jobs} at a time, one torch thread "
+             "each when more than one). Then HMB3_PARTS as in the tables above: the training "
              "part trains (from the pretrained weights, or from scratch), the validation part "
              "chooses each run's epoch, the test part reports. No row is chosen from this "
              "table, so every test figure is a result.", "",
