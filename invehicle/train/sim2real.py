@@ -85,6 +85,7 @@ FINE_TUNED = "sim-pretrained, fine-tuned"
 SIM_ONLY = "sim-pretrained, not fine-tuned"
 FINE_TUNED_RC = "sim-pretrained with randomised camera, fine-tuned"
 SIM_ONLY_RC = "sim-pretrained with randomised camera, not fine-tuned"
+SIM_ROWS = (SIM_ONLY, SIM_ONLY_RC)  # pretrained networks reported as they are (no HMB_3 time)
 
 
 def udacity_view(drive: Path, out: Path, *, size: tuple[int, int] = VIEW_SIZE,
@@ -182,9 +183,6 @@ def _views(drives: list[Path], seeds: list[int], out: Path, reuse: bool,
 def _sim_only(pretrained: Trained, name: str) -> Trained:
     """The pretrained network as it is, as a row of the HMB_3 table (no HMB_3 frame trained it)."""
     return replace(pretrained, entry=Entry(name, overrides=HMB3_DS_OVERRIDES))
-
-
-SIM_ROWS = (SIM_ONLY, SIM_ONLY_RC)
 
 
 def _pretrain(view_sets: dict[str, list[Path]], out: Path, epochs: int, jobs: int,
