@@ -184,7 +184,11 @@ class VmGroup:
                # when the VM will be killed (Unix epoch; the guest's clock follows the host's):
                # the closed loop waits for the runtime's start-up as long as the group allows
                DEADLINE_ENV: str(time.time() + VM_TIMEOUT_S),
-               "PYTHONDONTWRITEBYTECODE": "1"}
+               "PYTHONDONTWRITEBYTECODE": "1",
+               # the guest kernel's IO-APIC timer check counts ticks in a busy-wait; a niced,
+               # emulated guest on a loaded host misses them and the kernel panics at boot
+               # ("IO-APIC + timer doesn't work", seen 2026-12-22 with one core kept busy)
+               "VCANVM_APPEND": f"{os.environ.get('VCANVM_APPEND', '')} no_timer_check".strip()}
         # plugins the group does not use cost seconds each at the guest's emulated speed
         # niced: the group's timing checks are bounded by what the guest itself measured, so
         # it can live on the CPU the host's tests leave idle; the host's full-load tests lost
