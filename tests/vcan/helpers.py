@@ -48,6 +48,19 @@ _RCVLISTS = Path("/proc/net/can")
 CLOCK_EPS_S = 0.002
 
 
+def one_cpu(cmd: list[str]) -> list[str]:
+    """``cmd`` pinned to the guest's first CPU, as a sender standing in for one CAN controller.
+
+    vcan delivers a frame on the CPU that sent it: the kernel stamps it and queues it on that
+    CPU's backlog. At full load the softirq work is deferred to that CPU's ksoftirqd, and a
+    sender the scheduler then moves to the other CPU puts its next frames on a backlog that is
+    served first: a reader sees a frame after a newer one of the same ID, and rightly rejects
+    it as ``stale`` (the full-load test lost one SteerReport1 so in CI, 2026-12-22). A real
+    controller's driver delivers from one queue, so one CPU is the bus the tests stand for.
+    """
+    return ["taskset", "-c", "0", *cmd]
+
+
 def patience_s(least: float) -> float:
     """How long a guest test may wait for a process to start or finish: ``least`` s, or more
     while the test's own timeout and the VM group's deadline leave room (a backstop against a
@@ -341,9 +354,13 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
     after tick k-1 (absolute deadlines; a late tick restarts the grid from itself); whatever
     held it up between waking and reading the clock also delays tick k+1 past its deadline,
     so ``t_k - t_(k-1) <= 2 * period + lateness_k + lateness_(k+1) - (t_sent_k - t_k)``, at
-    any load. The final row (stop's ENABLE=0) has no next tick: the two delays stop cannot
-    time (waking the thread, joining it) are taken as no longer than the worst lateness the
-    commander measured. A commander that went silent without its own lateness showing it (a
+    any load. The last tick has no tick after it to show its delay between waking and reading
+    the clock: ``t_k - t_(k-1) <= period + lateness_k + delay``, the delay taken as no longer
+    than the worst lateness the commander measured (subtracting its send time there, as the
+    two-tick bound does, is wrong: a send that outlasted the stop left no tick to absorb it;
+    a closed-loop run in the guest failed so, a 0.948 s send in its last tick). The final row
+    (stop's ENABLE=0) has no next tick either: the two delays stop cannot time (waking the
+    thread, joining it) are taken as no longer than that worst lateness. A commander that went silent without its own lateness showing it (a
     hung or dead thread, frames the kernel never carried) fails.
     """
     sent = [k for k, ok in enumerate(ticks.sent) if ok]
@@ -357,9 +374,12 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
     late, worst = ticks.lateness, max(ticks.lateness)
     excess = -float("inf")
     for k in range(1, n):
-        if k < n - 1:  # a tick: the tick after it (if it ran) shows what held this one up
-            after = late[k + 1] if k < n - 2 else worst
+        if k < n - 2:  # a tick: the tick after it shows what held this one up
+            after = late[k + 1]
             bound = 2 * period + late[k] + after - (ticks.t_sent[k] - ticks.t[k])
+        elif k == n - 2:  # the last tick: no tick after it, so its delay is taken as <= worst
+            after = worst
+            bound = period + late[k] + worst
         else:  # stop's final frame
             after = worst
             bound = 2 * period + 2 * worst

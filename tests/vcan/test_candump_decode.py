@@ -18,7 +18,7 @@ import pytest
 from invehicle.bus.codec import FrameEncoder
 from invehicle.vehicle.profile import load_profile
 
-from .helpers import invehicle, patience_s, run, start_listening
+from .helpers import invehicle, one_cpu, patience_s, run, start_listening
 
 pytestmark = pytest.mark.vcan
 
@@ -50,7 +50,7 @@ def test_candump_captures_of_vcan0_decode_with_the_dbw_profile(vcan_iface, tmp_p
         ("capture_ta.txt", ["candump", "-ta", "-n", str(N), vcan_iface]),
         ("capture_ta_x.txt", ["candump", "-ta", "-x", "-n", str(N), vcan_iface]),
     ], vcan_iface, tmp_path)
-    run(["canplayer", "-I", str(sent), f"{vcan_iface}=can0"], timeout=patience_s(120))
+    run(one_cpu(["canplayer", "-I", str(sent), f"{vcan_iface}=can0"]), timeout=patience_s(120))
     for proc in captures:
         assert proc.wait(timeout=patience_s(120)) == 0, proc.err()
     for proc in captures:

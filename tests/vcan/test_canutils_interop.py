@@ -38,6 +38,7 @@ from .helpers import (
     check_within_lifetime,
     first_mismatch,
     invehicle,
+    one_cpu,
     patience_s,
     read_frames,
     run,
@@ -102,7 +103,7 @@ def playback(vcan_iface, sim_drive, tmp_path_factory) -> Playback:
         ], vcan_iface, folder)
         started += [candump, dump, recorder]
         start = time.monotonic()
-        run(["canplayer", "-I", str(log), f"{vcan_iface}=can0"], timeout=patience_s(300))
+        run(one_cpu(["canplayer", "-I", str(log), f"{vcan_iface}=can0"]), timeout=patience_s(300))
         canplayer_s = time.monotonic() - start
         for proc in (candump, dump, recorder):
             assert proc.wait(timeout=patience_s(300)) == 0, f"{proc.name}: {proc.err()[-2000:]}"

@@ -29,7 +29,7 @@ from invehicle.vehicle.live import open_vehicle_reader
 from invehicle.vehicle.profile import load_profile
 
 from .assets import ANGLE_OFFSET, FULLLOAD_RATE
-from .helpers import CLOCK_EPS_S, patience_s
+from .helpers import CLOCK_EPS_S, one_cpu, patience_s
 
 pytestmark = pytest.mark.vcan
 
@@ -46,9 +46,13 @@ class SequenceCheck:
         self.last = {"SteerReport1": -1, "VehicleVelocity": -1}
         self.out_of_order = {"SteerReport1": 0, "VehicleVelocity": 0}
         self.report_times: list[float] = []  # kernel receive times of SteerReport1
+        self.rejections: list[str] = []  # what the reader refused, for the failure message
 
     def on_verdict(self, verdict) -> None:
         if not isinstance(verdict, DecodedFrame):
+            if len(self.rejections) < 5:
+                self.rejections.append(f"{verdict.message or hex(verdict.frame_id)} "
+                                       f"{verdict.reason.value} {verdict.detail}".strip())
             return
         if verdict.message == "SteerReport1":
             seq = round(verdict.signals["ANGLE"] * 10) + ANGLE_OFFSET
@@ -92,7 +96,7 @@ def test_reader_with_kernel_filters_loses_nothing_at_full_bus_load(
     try:
         tx0, cpu0, start = _tx_packets(vcan_iface), _cpu_s(), time.monotonic()
         began = time.time()  # the clock of the kernel's receive times
-        subprocess.run(["canplayer", "-I", fullload_log["path"], f"{vcan_iface}=can0"],
+        subprocess.run(one_cpu(["canplayer", "-I", fullload_log["path"], f"{vcan_iface}=can0"]),
                        check=True, timeout=patience_s(300))
         ended = time.time()
         wall = time.monotonic() - start
@@ -115,7 +119,8 @@ def test_reader_with_kernel_filters_loses_nothing_at_full_bus_load(
         f"lost {lost}, out of order {check.out_of_order}, rejected {health.rejected}, "
         f"{cpu:.1f} s CPU for the whole process"))
     assert sent == fullload_log["frames"]
-    assert lost == {"SteerReport1": 0, "VehicleVelocity": 0}
+    assert lost == {"SteerReport1": 0, "VehicleVelocity": 0}, (
+        f"lost {lost}; the reader rejected {health.rejected}, first: {check.rejections}")
     assert check.out_of_order == {"SteerReport1": 0, "VehicleVelocity": 0}
     assert health.rejected == {} and health.bus_errors == 0
     assert health.accepted == sum(expected.values())

@@ -21,6 +21,8 @@ from invehicle.bus.codec import FrameEncoder
 from invehicle.vehicle.live import open_vehicle_reader
 from invehicle.vehicle.profile import load_profile
 
+from .helpers import one_cpu
+
 pytestmark = pytest.mark.vcan
 
 
@@ -70,7 +72,7 @@ def test_malformed_frames_from_can_utils_are_rejected_and_counted_by_reason(vcan
     try:
         for text, _reason in cansend:
             subprocess.run(["cansend", vcan_iface, text], check=True, timeout=60)
-        subprocess.run(["canplayer", "-I", str(burst_log)], check=True, timeout=60)
+        subprocess.run(one_cpu(["canplayer", "-I", str(burst_log)]), check=True, timeout=60)
         # the last frame is valid: once it is in, everything before it has been judged
         for reader in (plain, filtered):
             assert reader.wait_for(lambda r: r.value("angle") is not None
