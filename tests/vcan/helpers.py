@@ -51,12 +51,12 @@ CLOCK_EPS_S = 0.002
 def one_cpu(cmd: list[str]) -> list[str]:
     """``cmd`` pinned to the guest's first CPU, as a sender standing in for one CAN controller.
 
-    vcan delivers a frame on the CPU that sent it: the kernel stamps it and queues it on that
-    CPU's backlog. At full load the softirq work is deferred to that CPU's ksoftirqd, and a
-    sender the scheduler then moves to the other CPU puts its next frames on a backlog that is
-    served first: a reader sees a frame after a newer one of the same ID, and rightly rejects
-    it as ``stale`` (the full-load test lost one SteerReport1 so in CI, 2026-12-22). A real
-    controller's driver delivers from one queue, so one CPU is the bus the tests stand for.
+    vcan queues a frame on the backlog of the CPU that sent it. At full load that CPU's softirq
+    work can wait in its ksoftirqd while the scheduler moves the sender to the other CPU, whose
+    backlog is then served first: a reader sees a frame after a newer one of the same ID and
+    rightly rejects it as ``stale``. That is the likely cause (not reproduced) of the one
+    SteerReport1 the full-load test lost in CI on 2026-12-22. A real controller's driver
+    delivers from one queue, so one CPU is the bus the tests stand for.
     """
     return ["taskset", "-c", "0", *cmd]
 
@@ -355,13 +355,13 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
     held it up between waking and reading the clock also delays tick k+1 past its deadline,
     so ``t_k - t_(k-1) <= 2 * period + lateness_k + lateness_(k+1) - (t_sent_k - t_k)``, at
     any load. The last tick has no tick after it to show its delay between waking and reading
-    the clock: ``t_k - t_(k-1) <= period + lateness_k + delay``, the delay taken as no longer
-    than the worst lateness the commander measured (subtracting its send time there, as the
-    two-tick bound does, is wrong: a send that outlasted the stop left no tick to absorb it;
-    a closed-loop run in the guest failed so, a 0.948 s send in its last tick). The final row
+    the clock, so its gap is bounded by ``period + lateness_k + worst`` (the delay taken as no
+    longer than the worst lateness the commander measured; its send time is not subtracted,
+    since a send that outlasts the stop leaves no later tick to absorb it). The final row
     (stop's ENABLE=0) has no next tick either: the two delays stop cannot time (waking the
-    thread, joining it) are taken as no longer than that worst lateness. A commander that went silent without its own lateness showing it (a
-    hung or dead thread, frames the kernel never carried) fails.
+    thread, joining it) are each taken as no longer than that worst lateness. A commander that
+    went silent without its own lateness showing it (a hung or dead thread, frames the kernel
+    never carried) fails.
     """
     sent = [k for k, ok in enumerate(ticks.sent) if ok]
     assert len(bus_t) == len(sent), f"{len(bus_t)} commands on the bus, {len(sent)} sent"
