@@ -77,6 +77,11 @@ def _add_generate(sub) -> None:
     p.add_argument("--labels", choices=("expert",), action="append", default=None,
                    help="extra labels: expert = the reference controller's command at each "
                         "frame's capture time, beside the human's angle (DRIVE/expert.csv)")
+    p.add_argument("--view-offset", type=number(lo=0.0, lo_open=True, unit="m"),
+                   default=None, metavar="M",
+                   help="recovery views: render from a camera wandering up to M m off the "
+                        "car's path (smoothly, heading along it) and let the expert label "
+                        "that pose; needs --labels expert (can.log and pose.csv unchanged)")
     p.set_defaults(func=_generate)
 
 
@@ -153,7 +158,8 @@ def _generate(args: argparse.Namespace) -> int:
     command = "invehicle " + shlex.join(sys.argv[1:])
     result = generate_drive(args.output, minutes=args.minutes, seed=args.seed,
                             calib=_calib(args.size), jobs=args.jobs, progress=not args.quiet,
-                            command=command, labels=tuple(dict.fromkeys(args.labels or ())))
+                            command=command, labels=tuple(dict.fromkeys(args.labels or ())),
+                            view_offset_m=args.view_offset)
     print(f"{result.root}: {result.frames} frames, {result.can_frames} CAN frames, "
           f"{result.sim_seconds:.0f} s of drive in {result.wall_seconds:.1f} s "
           f"({result.frames_per_s:.0f} frames/s, {result.realtime_ratio:.1f}x real time)",

@@ -9,6 +9,10 @@
                              (:mod:`invehicle.sim.expert`)
     DRIVE/contact_sheet.png  16 frames over the drive; DRIVE/map.png the road from above
 
+With ``view_offset_m`` the frames are rendered from a camera wandering off the car's path
+and the expert labels that displaced pose (:mod:`invehicle.sim.viewpoint`: recovery views
+with corrective labels); can.log and pose.csv stay the car's, byte for byte.
+
 Determinism: the world, the CAN jitter and the sensor noise all come from the seed, frames are
 encoded with cv2.imencode at the calibrated quality, and CAN times sit on a fixed epoch
 (2026-01-01 UTC plus one hour per seed, modulo 8,000), so the same seed gives byte-identical
@@ -41,6 +45,7 @@ from ..vehicle.profile import load_profile
 from .busframes import KitStatus, steer_report, vehicle_velocity
 from .render import FrameState, Renderer
 from .sheets import TunnelMoments, contact_sheet, sheet_indices, write_map
+from .viewpoint import ViewWander
 from .world import SIM_DT, Truth, World
 
 __all__ = ["EPOCH_2026", "FRAME_EVERY", "LABELS", "POSE_HEADER", "driver_table", "epoch_base",
@@ -139,11 +144,14 @@ def _render_jpeg(state: FrameState) -> bytes:
 
 def generate_drive(root: str | Path, *, minutes: float, seed: int, calib: CameraCalib,
                    jobs: int = 1, progress: bool = True, command: str = "",
-                   labels: tuple[str, ...] = ()) -> GenerateResult:
+                   labels: tuple[str, ...] = (),
+                   view_offset_m: float | None = None) -> GenerateResult:
     """Write a drive of ``minutes`` for ``seed`` into ``root`` (which must not hold a drive).
 
     ``labels``: extra label files (:data:`LABELS`); ``"expert"`` writes expert.csv. They are
     computed beside the drive and change nothing else in it (same bytes with or without).
+    ``view_offset_m``: render from a camera up to that far off the car's path (needs the
+    expert labels, which are then the displaced pose's; see the module docstring).
     """
     root = Path(root)
     if minutes <= 0 or minutes > 600:
@@ -153,6 +161,15 @@ def generate_drive(root: str | Path, *, minutes: float, seed: int, calib: Camera
     for name in labels:
         if name not in LABELS:
             raise ConfigError(f"--labels {name!r}: expected one of {', '.join(LABELS)}")
+    wander = None
+    if view_offset_m is not None:
+        if "expert" not in labels:
+            raise ConfigError("--view-offset needs --labels expert: the displaced views are "
+                              "only worth their corrective labels")
+        try:
+            wander = ViewWander(seed, view_offset_m)
+        except ValueError as exc:
+            raise ConfigError(f"--view-offset: {exc}") from None
     if root.exists() and any(root.iterdir()):
         raise DataError(f"{root}: exists and is not empty; choose a new -o folder")
     frames_dir = root / "frames"
@@ -160,7 +177,8 @@ def generate_drive(root: str | Path, *, minutes: float, seed: int, calib: Camera
     duration = minutes * 60.0
     started = time.perf_counter()
     world = World(seed, duration)
-    job = _Job(root, world, calib, seed, duration, progress, expert="expert" in labels)
+    job = _Job(root, world, calib, seed, duration, progress, expert="expert" in labels,
+               wander=wander)
     if jobs == 1:
         _init_worker_local(world, calib)
         job.run(None)
@@ -172,7 +190,8 @@ def generate_drive(root: str | Path, *, minutes: float, seed: int, calib: Camera
         root, vehicle="dbw", calib=calib, source="sim",
         provenance={"command": command, "seed": seed, "minutes": minutes,
                     "size": f"{calib.width}x{calib.height}",
-                    **({"labels": list(labels)} if labels else {})},
+                    **({"labels": list(labels)} if labels else {}),
+                    **({"view_offset_m": view_offset_m} if wander is not None else {})},
         extra={"sim": {**world.scene.params(), "frames": job.frames,
                        "epoch_base_s": epoch_base(seed), "driver": driver_table(world)}},
     )
@@ -198,8 +217,10 @@ class _Job:
     CHUNK = 48  # frames simulated ahead while workers render the previous chunk
 
     def __init__(self, root: Path, world: World, calib: CameraCalib, seed: int,
-                 duration: float, progress: bool, expert: bool = False) -> None:
+                 duration: float, progress: bool, expert: bool = False,
+                 wander: ViewWander | None = None) -> None:
         self.root, self.world, self.calib, self.seed = root, world, calib, seed
+        self.wander = wander
         self.expert = None
         if expert:  # imported here: a drive without expert labels never builds the controller
             from .expert import Expert, ExpertLabelWriter
@@ -270,14 +291,16 @@ class _Job:
         capture_ns = int(round((t + float(rng.uniform(-2e-4, 2e-4))) * 1e9))
         if self.expert is not None:  # the expert's command for the state at this capture
             expert, labels = self.expert
-            labels.add(capture_ns, truth.t, truth.wheel_deg, expert.angle_deg(truth), "human",
+            seen = truth if self.wander is None else self.wander.truth(truth)
+            labels.add(capture_ns, truth.t, truth.wheel_deg, expert.angle_deg(seen), "human",
                        False)
         if self.moments.due(truth.s + world.vehicle.p.wheelbase_m):
             self.sheet_at.add(index)
         if index in self.sheet_at:
             self._captions[index] = (f"{truth.t:6.1f} s  {truth.speed * 3.6:4.0f} km/h  "
                                      f"{truth.wheel_deg:+6.1f} deg")
-        return capture_ns, world.frame_state(index)
+        state = world.frame_state(index)
+        return capture_ns, state if self.wander is None else self.wander.frame_state(state)
 
     def _write(self, chunk, results, bar) -> None:
         for (capture_ns, state), jpeg in zip(chunk, results, strict=True):

@@ -9,7 +9,10 @@ truth, :mod:`invehicle.sim.expert`), so:
 
 * round 0: train on demonstrations labelled by the expert (``sim generate --labels expert``:
   the simulated human drives, wandering as humans do, and every frame carries the expert's
-  corrective command: demonstrator noise with expert labels, as in DART);
+  corrective command: demonstrator noise with expert labels, as in DART); with
+  ``--view-offset M`` each demonstration also gets a twin rendered from a camera wandering up
+  to M m off the car's path, labelled by the expert for that displaced pose (recovery views,
+  :mod:`invehicle.sim.viewpoint`), and the twins stay in the data of every round;
 * round i >= 1: the current model drives its own seeds in the lock-step loop
   (``sim drive --record``), with the expert's command mixed in per window with probability
   ``beta_i = beta0 * decay^(i-1)``; every recorded frame is labelled by the expert; the new
@@ -66,6 +69,7 @@ class DaggerConfig:
     size: str = "320x240"
     jobs: int = 2
     threads: int = 2
+    view_offset_m: float | None = None  # recovery-view twins of the demonstrations
     train_args: list[str] = field(default_factory=list)
 
     def seeds_of(self, round_: int) -> list[int]:
@@ -95,20 +99,25 @@ def _run(cmd: list[str], log_path: Path) -> None:
 
 
 def _demos(cfg: DaggerConfig) -> list[str]:
-    """The expert-labelled demonstrations, generated ``jobs`` at a time where missing."""
-    drives = [cfg.out / "demos" / f"seed_{seed}" for seed in cfg.demo_seeds]
+    """The expert-labelled demonstrations (and their recovery-view twins), generated ``jobs``
+    at a time where missing."""
+    jobs = [(seed, cfg.out / "demos" / f"seed_{seed}", ()) for seed in cfg.demo_seeds]
+    if cfg.view_offset_m is not None:
+        jobs += [(seed, cfg.out / "demos" / f"views_seed_{seed}",
+                  ("--view-offset", str(cfg.view_offset_m))) for seed in cfg.demo_seeds]
 
-    def generate(seed: int, drive: Path) -> None:
+    def generate(job: tuple[int, Path, tuple[str, ...]]) -> None:
+        seed, drive, extra = job
         if (drive / "map.png").is_file():  # generate writes its pictures last
             return
         shutil.rmtree(drive, ignore_errors=True)  # a half-written earlier attempt
         _run(_cli("sim", "generate", "-o", str(drive), "--minutes", str(cfg.demo_minutes),
-                  "--seed", str(seed), "--size", cfg.size, "--labels", "expert", "-q"),
-             cfg.out / "logs" / f"generate_{seed}.log")
+                  "--seed", str(seed), "--size", cfg.size, "--labels", "expert", *extra, "-q"),
+             cfg.out / "logs" / f"generate_{drive.name}.log")
 
     with ThreadPoolExecutor(max_workers=max(1, cfg.jobs)) as pool:
-        list(pool.map(generate, cfg.demo_seeds, drives))
-    return [f"expert:{drive}" for drive in drives]
+        list(pool.map(generate, jobs))
+    return [f"expert:{drive}" for _, drive, _ in jobs]
 
 
 def _train(cfg: DaggerConfig, out: Path, data: list[str], epochs: int,
@@ -236,6 +245,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=d.epochs)
     p.add_argument("--jobs", type=int, default=d.jobs)
     p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--view-offset", type=float, default=None, metavar="M",
+                   help="also train on recovery-view twins of the demonstrations: rendered "
+                        "from a camera wandering up to M m off the car's path, labelled by the "
+                        "expert (sim generate --view-offset)")
     p.add_argument("--release", type=Path, metavar="PT",
                    help="copy the chosen round's checkpoint to PT (e.g. "
                         "models/deep_steering_sim.pt) and write its model card beside it; then "
@@ -255,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
                        drive_seeds=args.drive_seeds, drive_s=args.drive_s,
                        val_seeds=tuple(args.val_seeds), val_s=args.val_s, beta0=args.beta0,
                        beta_decay=args.beta_decay, epochs0=args.epochs0, epochs=args.epochs,
-                       jobs=args.jobs, threads=args.threads, train_args=args.train_args)
+                       jobs=args.jobs, threads=args.threads, view_offset_m=args.view_offset,
+                       train_args=args.train_args)
     if args.release is not None and args.release.suffix != ".pt":
         raise SystemExit(f"--release {args.release}: must name a .pt file")
     rows = run_dagger(cfg)

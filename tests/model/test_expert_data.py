@@ -154,3 +154,20 @@ def test_dagger_release_copies_the_chosen_checkpoint_and_writes_its_card(tmp_pat
     with pytest.raises(ModelError, match="not a readable PyTorch checkpoint"):
         release({**row, "checkpoint": str(damaged)}, [row], tmp_path / "x.pt", "cmd")
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_dagger_demos_with_recovery_view_twins(tmp_path):
+    from invehicle.train.dagger import _demos
+
+    cfg = DaggerConfig(out=tmp_path, demo_seeds=(7,), demo_minutes=0.02, size="64x48",
+                       jobs=2, view_offset_m=0.5)
+    data = _demos(cfg)
+    assert data == [f"expert:{tmp_path}/demos/seed_7", f"expert:{tmp_path}/demos/views_seed_7"]
+    plain, twin = tmp_path / "demos" / "seed_7", tmp_path / "demos" / "views_seed_7"
+    assert "view_offset_m" not in (plain / "drive.toml").read_text()
+    assert "view_offset_m = 0.5" in (twin / "drive.toml").read_text()
+    assert (plain / "can.log").read_bytes() == (twin / "can.log").read_bytes()
+    stamp = (twin / "map.png").stat().st_mtime_ns
+    assert _demos(cfg) == data and (twin / "map.png").stat().st_mtime_ns == stamp  # reused
+    assert _demos(DaggerConfig(out=tmp_path, demo_seeds=(7,), demo_minutes=0.02,
+                               size="64x48")) == data[:1]  # no offset: no twins
