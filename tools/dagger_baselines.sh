@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The baselines of the closed-loop table, on the very data a DAgger run aggregated:
 # PilotNet (the paper's baseline) and Deep Steering's no_feedback ablation, each trained from
-# scratch on the expert-labelled demos and every drive of rounds 1..R of that run.
+# scratch on the expert-labelled demos (and their view twins) and every drive of rounds 1..R of that run.
 #
 #   tools/dagger_baselines.sh runs/dagger 4 runs/dagger_baselines
 #
@@ -15,7 +15,11 @@ out=${3:?usage: $0 DAGGER_DIR ROUNDS OUT}
 py=${PYTHON:-.venv/bin/python}
 threads=${THREADS:-2}  # 1 where another job shares the two cores (torch threads then contend)
 data=()
-for d in "$dagger"/demos/seed_*; do data+=(--data "expert:$d"); done
+# the demonstrations, then their recovery-view twins where the run made them (--view-offset),
+# in the run's own order
+for d in "$dagger"/demos/seed_* "$dagger"/demos/views_seed_*; do
+  [ -d "$d" ] && data+=(--data "expert:$d")
+done
 for r in $(seq 1 "$rounds"); do
   for d in "$dagger/round_$r"/drives/seed_*; do data+=(--data "expert:$d"); done
 done

@@ -277,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.stdout.write("\n".join(round_table(rows)) + f"\nchosen on the validation seeds: round "
                      f"{best['round']}, {best['checkpoint']}\n")
     if args.release is not None:
-        release(best, rows, args.release, _command(argv))
+        release(best, rows, args.release, _command(argv), view_offset_m=args.view_offset)
         sys.stdout.write(f"released {args.release} and {args.release.with_suffix('.md')}\n")
     return 0
 
@@ -287,7 +287,8 @@ def _command(argv: list[str] | None) -> str:
     return "python -m invehicle.train.dagger " + " ".join(words)
 
 
-def release(best: dict, rows: list[dict], target: Path, command: str) -> None:
+def release(best: dict, rows: list[dict], target: Path, command: str,
+            view_offset_m: float | None = None) -> None:
     """Copy the chosen checkpoint to ``target`` (atomically) and write its card.
 
     A release replaces the project's own released file, so it is overwritten; the checkpoint
@@ -302,9 +303,12 @@ def release(best: dict, rows: list[dict], target: Path, command: str) -> None:
     with atomic_path(target, force=True) as tmp:
         shutil.copyfile(source, tmp)
     labels = ("the expert's command (the reference controller's pure pursuit on ground truth) "
-              "at every frame, for the human's demonstrations and for the model's own drives; "
-              "the fed-back state is the measured one (the car's own angle, speed and torque "
-              "on the bus), never the label.")
+              "at every frame, for the human's demonstrations"
+              + ("" if view_offset_m is None else
+                 f", for their recovery-view twins (frames rendered up to {view_offset_m:g} m "
+                 "off the car's path, labelled for that displaced pose)")
+              + " and for the model's own drives; the fed-back state is the measured one (the "
+              "car's own angle, speed and torque on the bus), never the label.")
     write_dagger_card(target, rows, best, round_table(rows), command, labels)
 
 

@@ -149,6 +149,9 @@ def test_dagger_release_copies_the_chosen_checkpoint_and_writes_its_card(tmp_pat
     sha = weights_sha256(load_checkpoint(source).state_dict)
     assert sha in card and "python -m invehicle.train.dagger -o runs/dagger" in card
     assert "| 0 | 0.00 | 4 | 100 |" in card and "expert" in card
+    assert "recovery-view" not in card
+    release(row, [row], target, "cmd", view_offset_m=0.7)  # the project's own file: replaced
+    assert "recovery-view twins (frames rendered up to 0.7 m" in target.with_suffix(".md").read_text()
     damaged = tmp_path / "damaged.pt"
     damaged.write_bytes(source.read_bytes()[:1000])
     with pytest.raises(ModelError, match="not a readable PyTorch checkpoint"):
