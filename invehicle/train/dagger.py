@@ -42,8 +42,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ..cli._common import number
 from ..paths import project_root
 from ..sim.sweep import parse_seeds
+from ..sim.viewpoint import MAX_VIEW_OFFSET_M
 
 __all__ = ["DaggerConfig", "run_dagger", "round_table"]
 
@@ -245,7 +247,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=d.epochs)
     p.add_argument("--jobs", type=int, default=d.jobs)
     p.add_argument("--threads", type=int, default=d.threads)
-    p.add_argument("--view-offset", type=float, default=None, metavar="M",
+    p.add_argument("--view-offset", default=None, metavar="M",
+                   type=number(lo=0.0, lo_open=True, hi=MAX_VIEW_OFFSET_M, unit="m"),
                    help="also train on recovery-view twins of the demonstrations: rendered "
                         "from a camera wandering up to M m off the car's path, labelled by the "
                         "expert (sim generate --view-offset)")
