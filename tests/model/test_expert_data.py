@@ -174,3 +174,15 @@ def test_dagger_demos_with_recovery_view_twins(tmp_path):
     assert _demos(cfg) == data and (twin / "map.png").stat().st_mtime_ns == stamp  # reused
     assert _demos(DaggerConfig(out=tmp_path, demo_seeds=(7,), demo_minutes=0.02,
                                size="64x48")) == data[:1]  # no offset: no twins
+
+
+@pytest.mark.parametrize("value", ["0", "-0.3", "1.6", "nan", "inf", "wide"])
+def test_dagger_refuses_a_view_offset_outside_the_generators_range(value, tmp_path, capsys):
+    from invehicle.train.dagger import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["-o", str(tmp_path / "d"), "--view-offset", value])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--view-offset" in err[-1] and "Traceback" not in "\n".join(err)
+    assert not (tmp_path / "d").exists()  # refused before anything was written
