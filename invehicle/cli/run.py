@@ -26,6 +26,7 @@ NAME = "run"
 # camera-to-CAN offsets beyond MAX_CLOCK_OFFSET_S are refused (invehicle/timecheck.py says why)
 _offset = number(lo=-MAX_CLOCK_OFFSET_S, hi=MAX_CLOCK_OFFSET_S, unit="s")
 _max_gap = number(lo=0.0, lo_open=True, hi=60.0, unit="s")
+_max_late = number(lo=0.0, lo_open=True, hi=10.0, unit="s")  # the aligner's own bound
 
 _ENGAGE_HELP = ("manual (default, a real car): steer only after an engage request: SIGUSR1 "
                 "or Enter on a terminal; SIGUSR2 or Enter again disengages. auto: engage "
@@ -70,6 +71,11 @@ def add_subparser(subparsers) -> None:
                              "(default calib/camera.toml's)")
     parser.add_argument("--max-gap", type=_max_gap, default=0.25, metavar="S",
                         help="reset the model after a gap in frames longer than this (0.25)")
+    parser.add_argument("--max-late", type=_max_late, default=0.2, metavar="S",
+                        help="drop a frame that is older than this when its state is aligned "
+                             "(0.2; up to 10 s, for a CPU much slower than a car's, such as "
+                             "the emulated vcan VM); the safety file's camera timeout still "
+                             "applies")
     parser.add_argument("--fixed-phase", action="store_true",
                         help="keep the 50 Hz command grid at the phase it starts with (default: "
                              "phase-locked to the predictions, so a command goes out about 2 "
@@ -101,7 +107,8 @@ def run(args: argparse.Namespace) -> int:
                         out=args.out, runs_dir=args.runs_dir, safety=args.safety,
                         camera_offset_s=args.camera_offset, kernel_filters=args.kernel_filters,
                         realtime=args.realtime, threads=args.threads, device=args.device,
-                        max_gap_s=args.max_gap, phase_lock=not args.fixed_phase,
+                        max_gap_s=args.max_gap, max_late_s=args.max_late,
+                        phase_lock=not args.fixed_phase,
                         command=tuple(sys.argv))
     runtime = open_runtime(cfg)
     previous = _install_signals(runtime, args.engage)

@@ -105,6 +105,11 @@ def _add_run(sub) -> None:
                    help="stop after S seconds (default 3600, at most a day; Ctrl-C/SIGTERM "
                         "stops earlier)")
     p.add_argument("--size", type=_size, default=None, metavar="WxH")
+    # invehicle.sim.plant.CAMERA_FPS, spelled out: the parser must not import the simulator
+    p.add_argument("--camera-fps", type=int, choices=(20, 10, 5), default=20, metavar="FPS",
+                   help="camera frames per second, one of 20 (default: the rate the models "
+                        "were trained on), 10, 5: for a CPU that cannot render and infer at "
+                        "20 FPS, such as the emulated vcan VM; the kit's checks do not change")
     p.add_argument("--report", default="sim_report.json", metavar="FILE",
                    help="JSON report (default sim_report.json)")
     p.add_argument("--bus-log", default=None, metavar="FILE",
@@ -188,7 +193,8 @@ def _run(args: argparse.Namespace) -> int:
     check_output(bus_log, option="--bus-log", inputs=[report], force=args.force)
     check_bus_options(parse_bus_spec(args.bus))
     cfg = PlantConfig(seed=args.seed, duration_s=args.duration, calib=calib, bus_log=bus_log,
-                      report=report, scheduling=_maybe_realtime(args))
+                      report=report, scheduling=_maybe_realtime(args),
+                      camera_fps=args.camera_fps)
     camera = truth = bus = None
     try:
         camera = FramePublisher(args.camera_out, quality=calib.jpeg_quality) \

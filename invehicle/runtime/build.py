@@ -66,6 +66,8 @@ class RuntimeConfig:
     threads: int = 1
     device: str = "cpu"
     max_gap_s: float = 0.25
+    # a frame older than this when it is aligned is dropped (the aligner's ``late``)
+    max_late_s: float = 0.2
     phase_lock: bool = True  # the commander's grid follows the predictions (commander.py)
     command: tuple[str, ...] = field(default_factory=tuple)
 
@@ -105,6 +107,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
         runtime = Runtime(profile, bus, camera, predictor,
                           Safety(safety_cfg, profile.override_torque), folder,
                           camera_offset_s=offset, max_gap_s=cfg.max_gap_s,
+                          max_late_s=cfg.max_late_s,
                           kernel_filters=cfg.kernel_filters, phase_lock=cfg.phase_lock)
     except Exception:  # nothing opened here may outlive a failed start
         if owned_camera is not None:

@@ -132,13 +132,15 @@ class Runtime:
                  predictor: Predictor, safety: Safety, folder: RunFolder, *,
                  estimator: StateEstimator | None = None,
                  aligner: FrameStateAligner | None = None, camera_offset_s: float = 0.0,
-                 max_gap_s: float = 0.25, kernel_filters: bool = False,
+                 max_gap_s: float = 0.25, max_late_s: float = 0.2,
+                 kernel_filters: bool = False,
                  clock: Callable[[], float] = time.time, phase_lock: bool = True) -> None:
         self.profile, self.bus, self.camera, self.predictor = profile, bus, camera, predictor
         self.safety, self.folder, self.clock = safety, folder, clock
         self.estimator = estimator or StateEstimator(profile)
         self.aligner = aligner or FrameStateAligner(self.estimator, mode="live",
-                                                    offset_s=camera_offset_s, clock=clock)
+                                                    offset_s=camera_offset_s, clock=clock,
+                                                    max_late_s=max_late_s)
         self.max_gap_s, self.kernel_filters = max_gap_s, kernel_filters
         self.reader = VehicleReader(profile, clock=clock)
         self.board = InputBoard(self.estimator, clock=clock)

@@ -55,7 +55,9 @@ __all__ = ["PlantConfig", "Plant"]
 log = logging.getLogger(__name__)
 
 _STEER_CMD_ID = 0x210
-_FRAME_EVERY = 5
+# The rates the plant can stream at (every 5th, 10th or 20th 100 Hz tick); 20 FPS is what the
+# models were trained on.
+CAMERA_FPS = (20, 10, 5)
 _STALL_S = 0.05  # the plant itself could not run for this long: simulated time pauses
 
 
@@ -68,6 +70,18 @@ class PlantConfig:
     report: Path | None = None
     channel: str = "can0"
     scheduling: str = "normal"  # what the OS granted (see invehicle/realtime.py)
+    # Below 20 FPS only where the CPU cannot render and infer at the camera's own rate (the
+    # emulated vcan guest): the frames are the same, taken less often.
+    camera_fps: int = 20
+
+    def __post_init__(self) -> None:
+        if self.camera_fps not in CAMERA_FPS:
+            raise ValueError(f"camera_fps must be one of {CAMERA_FPS}, not {self.camera_fps}")
+
+    @property
+    def frame_every(self) -> int:
+        """Ticks (100 Hz) between two camera frames."""
+        return round(1.0 / (self.camera_fps * SIM_DT))
 
 
 class Plant:
@@ -179,10 +193,11 @@ class Plant:
             self._send("VehicleVelocity", vehicle_velocity(truth.speed))
         if self.truth is not None:
             self.truth.publish(self._truth_record(now, truth))
-        if k % _FRAME_EVERY == 0 and self.camera is not None and self.renderer is not None:
-            state = world.frame_state(k // _FRAME_EVERY)
+        every = self.cfg.frame_every
+        if k % every == 0 and self.camera is not None and self.renderer is not None:
+            state = world.frame_state(k // every)
             image = self.renderer.render(state)
-            self.camera.publish(Frame(int(now * 1e9), image, k // _FRAME_EVERY, "sim"))
+            self.camera.publish(Frame(int(now * 1e9), image, k // every, "sim"))
             self.counts["frames_published"] += 1
 
     def _drain(self) -> None:
@@ -254,6 +269,7 @@ class Plant:
                       "max_tick_lag_ms": round(self.max_lag_s * 1e3, 1)},
             "bus_log": None if self.cfg.bus_log is None else str(self.cfg.bus_log),
             "camera": f"{self.cfg.calib.width}x{self.cfg.calib.height}",
+            "camera_fps": self.cfg.camera_fps,
             "scheduling": self.cfg.scheduling,
             "road": self.world.scene.params(),
         })

@@ -34,12 +34,11 @@ from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg import block_diag
 from scipy.special import chdtri
 
 from ..errors import ConfigError
 from .fields import FieldUpdate
-from .kalman import KalmanFilter, Q_continuous_white_noise, kf_predict
+from .kalman import KalmanFilter, kf_predict
 from .profile import VehicleProfile
 
 __all__ = ["COMPONENTS", "MEASURED", "EstimatorParams", "VehicleState", "UpdateVerdict",
@@ -208,9 +207,19 @@ class StateEstimator:
         random-walk torque."""
         f = np.eye(len(COMPONENTS))
         f[0, 1] = f[2, 3] = dt
-        q = block_diag(Q_continuous_white_noise(2, dt, self.params.angle_psd),
-                       Q_continuous_white_noise(2, dt, self.params.speed_psd),
-                       [[self.params.torque_psd * dt]])
+        # Q is filterpy's Q_continuous_white_noise(2, dt, psd) for the angle and the speed
+        # block and psd * dt for the torque, written into one array here with the same float
+        # operations as filterpy's (bit for bit: tests/runtime/test_state_estimator.py). Built
+        # through filterpy and scipy's block_diag it took about 150 us, half of the reader's
+        # CPU per CAN frame (a transition for every frame): under the vcan VM's emulation that
+        # alone was more than the reader could afford at the bus's 150 frames/s.
+        q = np.zeros((len(COMPONENTS), len(COMPONENTS)))
+        third, half = (dt ** 3) / 3., (dt ** 2) / 2.
+        for i, psd in ((0, self.params.angle_psd), (2, self.params.speed_psd)):
+            q[i, i] = third * psd
+            q[i, i + 1] = q[i + 1, i] = half * psd
+            q[i + 1, i + 1] = dt * psd
+        q[4, 4] = self.params.torque_psd * dt
         return f, q
 
     # -- feeding -----------------------------------------------------------------------------

@@ -87,6 +87,21 @@ def test_variable_dt_converges_and_q_is_exact_for_split_steps() -> None:
     np.testing.assert_allclose(f_b @ q_a @ f_b.T + q_b, q_ab, rtol=1e-9, atol=1e-15)
 
 
+
+@pytest.mark.parametrize("dt", [1e-6, 0.0037, 0.01, 0.02, 0.0501, 0.25, 1.7, 30.0])
+def test_transition_q_is_filterpys_bit_for_bit(dt: float) -> None:
+    """Q is written without filterpy's call (150 us a frame); it must be filterpy's Q."""
+    from filterpy.common import Q_continuous_white_noise
+    from scipy.linalg import block_diag
+
+    est = StateEstimator(EstimatorParams(angle_psd=0.7, speed_psd=3.1, torque_psd=0.013))
+    p = est.params
+    f, q = est.transition(dt)
+    expected = block_diag(Q_continuous_white_noise(2, dt, p.angle_psd),
+                          Q_continuous_white_noise(2, dt, p.speed_psd), [[p.torque_psd * dt]])
+    assert q.dtype == expected.dtype and np.array_equal(q, expected)
+    assert f[0, 1] == f[2, 3] == dt and np.count_nonzero(f - np.eye(5)) == 2
+
 def test_spike_is_rejected_counted_and_not_followed() -> None:
     est = StateEstimator()
     drive(est, 2.0, angle=lambda t: 5 * DEG)
