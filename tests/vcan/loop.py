@@ -1,23 +1,30 @@
 """The runtime and the simulated plant as separate processes on a real vcan interface.
 
-``invehicle run`` imports torch and loads the model at start-up, which takes 1-3 minutes in the
-emulated guest. So the loop is started at the beginning of the session, on its own interface
-(``vcan1`` by default: the rest of the group needs a quiet vcan0), and runs in the background
-while the other tests run; a thread here stops it after :data:`RUN_S` seconds of the runtime
-being up, and the closed-loop test, ordered last, only judges what it left behind.
+The loop is started early in the session, on its own interface (``vcan1`` by default: the rest
+of the group needs a quiet vcan0), and runs in the background while the other tests run; a
+thread here stops it once the runtime has been engaged for :data:`ENGAGED_S` seconds (at
+least :data:`RUN_S` after it came up, at most :data:`MAX_RUN_S`), and the closed-loop test,
+ordered last, only judges what it left behind.
 
 Processes: ``candump -L`` (SteerCmd only, a kernel filter) as the independent witness,
 ``invehicle sim run`` (the plant: SteerReport1/VehicleVelocity out, SteerCmd in, its kit checks
-CRC, counter and timeout) and ``invehicle run --kernel-filters --engage auto`` (reader, state
-estimator, safety, 50 Hz commander). The plant publishes no camera stream: rendering and the
-model's inference at 20 FPS do not fit the emulated CPU beside the other tests, so the runtime
-never engages and commands ENABLE=0 throughout; steering itself is what tests/hil proves on
-the host. ``python -m cantools decode`` starts with the loop (its start-up overlaps) and gets
+CRC, counter and timeout; camera frames on an ipc:// stream) and ``invehicle run
+--kernel-filters --engage auto`` (reader, state estimator, ONNX model, safety, 50 Hz
+commander). ``python -m cantools decode`` starts with the loop (its start-up overlaps) and gets
 the capture on its stdin at the end.
+
+What the emulated CPU needs, and only here: the guest runs tens of times slower than the host
+(one model step 80-500 ms, one rendered frame 45-65 ms, against 0.5 and 3 ms on the host), so
+the plant streams 5 frames a second instead of 20 (``--camera-fps 5``, the same frames taken
+less often) at a lower priority than the runtime (:data:`PLANT_NICE`), and the runtime runs with :data:`SAFETY` (input timeouts of 1 s instead of
+0.1-0.15 s), ``--max-late 2`` (a frame is aligned even when it arrives 2 s after capture) and
+``--max-gap 2`` (the model is not reset between frames 200 ms apart). The kit, its 100 ms
+command timeout, the E2E checks and every other safety check are the car's own.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
@@ -31,13 +38,26 @@ from .helpers import DEADLINE_ENV, Proc, invehicle, raw_sockets, spawn
 
 __all__ = ["ClosedLoop", "RUN_S", "checkpoint", "CMD_ID"]
 
-RUN_S = 12.0  # seconds of loop after the runtime reports its run folder
-# The runtime's start-up in the emulated guest (torch, the model, the bus) took 80-250 s, and
-# takes as long as the host's load makes it: inside the VM it is waited for until the group's
+RUN_S = 12.0  # the least loop after the runtime reports its run folder (s)
+ENGAGED_S = 3.0  # the loop stops once the runtime has been engaged this long (s) ...
+# ... or this long after it came up, engaged or not (the test then fails). Long, because the
+# guest runs at the lowest priority beside the host's own tests: while they keep both cores
+# busy the plant stalls for minutes and the runtime's reader falls seconds behind (state_stale),
+# and the loop engages only once the host's load lets it run (on a quiet host within 30 s).
+MAX_RUN_S = 1200.0
+SAFETY = Path(__file__).with_name("emulated_safety.toml")
+CAMERA_FPS = 5
+# The plant yields the guest's CPU to the runtime under test: when there is not enough for
+# both, the plant stalls (its simulated time pauses, the kit's clocks too) and sends less,
+# instead of the runtime's reader falling seconds behind a plant that runs on.
+PLANT_NICE = 10
+# The runtime's start-up in the emulated guest (imports, the ONNX model, the bus) took 40 s on a
+# half-busy host (80-250 s with torch), and takes as long as the host's load makes it: inside
+# the VM it is waited for until the group's
 # own deadline (the VM timeout, INVEHICLE_VCAN_VM_TIMEOUT) less what the loop and the tests
 # need after it; READY_S is the least wait, and the wait where no deadline is known.
 READY_S = 420.0
-AFTER_S = 120.0  # the loop's RUN_S, stopping it, and the closed-loop test's own checks
+AFTER_S = MAX_RUN_S + 120.0  # the loop's run, stopping it, and the closed-loop test's checks
 CMD_ID = 0x210  # SteerCmd
 _NO_PLOT = ("import runpy, sys; sys.modules['matplotlib'] = None; "
             "runpy.run_module('cantools', run_name='__main__', alter_sys=True)")
@@ -71,6 +91,7 @@ class ClosedLoop:
         self.procs: dict[str, Proc] = {}
         self.error: str | None = None
         self.ready_after: float | None = None
+        self.ran_s: float | None = None  # how long the loop ran after the runtime was up
         self.rc: dict[str, int | None] = {}
         self._thread = threading.Thread(target=self._drive, name="closed-loop", daemon=True)
 
@@ -84,14 +105,16 @@ class ClosedLoop:
             "candump", "-L", "-r", str(8 << 20), f"{self.iface},{CMD_ID:03X}:7FF"], self.folder)
         self._wait_sockets(before, 1, 120)
         self.ready_wait = ready_wait_s()
-        lifetime = str(round(self.ready_wait + 300))  # a backstop; the thread stops them
+        lifetime = str(round(self.ready_wait + MAX_RUN_S + 300))  # a backstop; the thread stops them
         self.procs["runtime"] = spawn("runtime", invehicle(
             "run", "--bus", bus, "--camera", self.camera, "--checkpoint", str(self.model),
             "--engage", "auto", "--kernel-filters", "--out", str(self.run_dir),
+            "--safety", str(SAFETY), "--max-late", "2", "--max-gap", "2",
             "--duration", lifetime), self.folder)
-        self.procs["plant"] = spawn("plant", invehicle(
+        self.procs["plant"] = spawn("plant", ["nice", "-n", str(PLANT_NICE), *invehicle(
             "sim", "run", "--bus", bus, "--seed", "7", "--duration", lifetime,
-            "--report", str(self.folder / "plant.json")), self.folder)
+            "--camera-out", self.camera, "--camera-fps", str(CAMERA_FPS), "--size", "320x240",
+            "--report", str(self.folder / "plant.json"))], self.folder)
         self.started = time.monotonic()
         self._thread.start()
 
@@ -116,11 +139,28 @@ class ClosedLoop:
                                        f"(what the VM group's timeout left for it)")
                 time.sleep(0.5)
             self.ready_after = time.monotonic() - self.started
-            time.sleep(RUN_S)
+            up = time.monotonic()
+            while (elapsed := time.monotonic() - up) < MAX_RUN_S:
+                if elapsed >= RUN_S and self.engaged_s() >= ENGAGED_S:
+                    break
+                for name in ("runtime", "plant"):
+                    if self.procs[name].popen.poll() is not None:
+                        raise RuntimeError(f"{name} exited {self.procs[name].popen.returncode}:"
+                                           f" {self.procs[name].err()[-2000:]}")
+                time.sleep(0.5)
+            self.ran_s = time.monotonic() - up
         except Exception as exc:  # reported by the test; the loop is stopped either way
             self.error = f"{type(exc).__name__}: {exc}"
         finally:
             self._stop()
+
+    def engaged_s(self) -> float:
+        """Engaged time so far, from the runtime's summary.json (replaced atomically every
+        second); 0 while there is none yet."""
+        try:
+            return float(json.loads((self.run_dir / "summary.json").read_text())["engaged_s"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return 0.0
 
     def _stop(self) -> None:
         """The runtime first (its last command is ENABLE=0), then the plant, then the witness."""

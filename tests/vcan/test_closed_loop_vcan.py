@@ -7,8 +7,11 @@ cantools decode dbc/dbw.dbc`` decodes every captured command; each passes invehi
 checks; the commands the runtime logged as sent are exactly the frames the kernel carried; the
 plant's kit received every one and accepted them all (no bad CRC, no bad counter); the runtime
 read the plant's state through its kernel filters (nothing else reached it), every frame as
-the plant sent it, and, never engaged (no camera stream in the VM), commanded ENABLE=0
-throughout, the last frame included.
+the plant sent it; it ran the ONNX engine (no torch in the guest) on the plant's camera
+stream, engaged and steered: SteerCmd frames with ENABLE=1 on the wire, the kit engaged by
+them (its own engagement count, ENABLED in its SteerReport1), following exactly the angles the
+runtime commanded with ENABLE=1, the wheel within a few degrees of them; and the last frame,
+after SIGTERM, is ENABLE=0.
 
 Not judged: the 50 Hz, nor that the runtime read every frame. Beside the other tests the
 emulated guest starves both processes (the plant reported 13-35 s of stalls, the runtime a
@@ -23,13 +26,16 @@ tests/hil on the host.
 
 from __future__ import annotations
 
+import functools
 import json
 import tomllib
 
 import can
+import cantools
 import pytest
 
 from invehicle.bus.validate import DecodedFrame, FrameValidator
+from invehicle.paths import dbc_dir
 from invehicle.vehicle.profile import load_profile
 
 from .helpers import (
@@ -40,9 +46,20 @@ from .helpers import (
     first_mismatch,
     read_frames,
 )
-from .loop import CMD_ID, RUN_S, ClosedLoop
+from .loop import CAMERA_FPS, CMD_ID, ClosedLoop
 
 pytestmark = pytest.mark.vcan
+REPORT_ID = 0x100  # SteerReport1: the kit's state (ENABLED), the angle it follows, the wheel's
+
+
+@functools.cache
+def _dbw_dbc() -> cantools.database.Database:
+    return cantools.database.load_file(dbc_dir() / "dbw.dbc")
+
+
+def cantools_report(data: bytes) -> dict:
+    """One SteerReport1 decoded by cantools itself (raw flags, scaled angles)."""
+    return _dbw_dbc().decode_message(REPORT_ID, data, decode_choices=False)
 
 
 def _in_order_within(small: list, big: list) -> bool:
@@ -82,9 +99,7 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     assert [m["wire"] for m in decoded] == [f"{f.can_id:03X}#{f.data.hex().upper()}"
                                              for f in captured]
     assert all(s["CMD_TYPE"] == 2 for s in signals)  # angle commands, as the profile says
-    if summary["engaged_s"] == 0:
-        assert all(s["ENABLE"] == 0 for s in signals)
-    assert signals[-1]["ENABLE"] == 0  # a clean stop ends disabled, engaged or not
+    assert signals[-1]["ENABLE"] == 0  # a clean stop ends disabled
     assert [int(sig["ENABLE"]) for sig in signals] == [e for e, ok in
                                                    zip(ticks.enable, ticks.sent, strict=True) if ok]
     period = summary["commander"]["period_ms"] / 1e3
@@ -109,9 +124,27 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     assert plant["plant"]["rx_frames"] == len(captured) == kit["valid"], plant["plant"]
     assert plant["bad_crc"] == 0 and plant["bad_rc"] == 0, kit
     engine = tomllib.loads((loop.run_dir / "run.toml").read_text())["model"]["engine"]
+    assert engine == "onnx"  # the released model's export: no torch in the guest's runtime
+
+    # It engaged and steered: what the kit did, from the plant's own log of its reports.
+    enabled_cmds = {round(s["CMD_ANGLE"], 1) for s in signals if s["ENABLE"] == 1}
+    assert summary["engaged_s"] > 0 and enabled_cmds, (summary["engaged_s"], summary["faults"])
+    assert kit.get("engagements", 0) >= 1, kit
+    reports = [cantools_report(f.data) for f in read_frames(loop.folder / "plant.can.log")
+               if f.can_id == REPORT_ID]
+    following = [r for r in reports if r["ENABLED"] == 1]
+    assert following, "the kit never reported ENABLED"
+    echoed = {round(r["CMD_ANGLE"], 1) for r in following}
+    assert echoed <= enabled_cmds, sorted(echoed - enabled_cmds)[:10]  # only what was sent
+    off = sorted(abs(r["ANGLE"] - r["CMD_ANGLE"]) for r in following)
+    median_off = off[len(off) // 2]
+    assert median_off < 5.0, median_off  # the wheel went where it was told
+    assert plant["plant"]["frames_published"] > 0 and summary["frames"]["predictions"] > 0
     record_property("vcan", (
         f"closed loop on {loop.iface}: the runtime was up {loop.ready_after:.0f} s after start "
-        f"({engine} engine, imports and the model in the emulated guest), then ran {RUN_S:g} s; "
+        f"({engine} engine, imports and the model in the emulated guest), then ran "
+        f"{loop.ran_s:.0f} s on {CAMERA_FPS} camera frames/s "
+        f"({summary['frames']['predictions']} predictions); "
         f"candump captured "
         f"{len(captured)} SteerCmd ({rate:.1f}/s, longest gap {gaps['max_gap_s']:.2f} s, "
         f"tick lateness up to {gaps['max_lateness_s']:.2f} s: the guest starves the 50 Hz "
@@ -120,4 +153,7 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
         f"equal to the runtime's own bus.log; plant kit {kit}; the runtime read {len(state)} "
         f"state frames of the {meanwhile} the plant sent while it ran (in order, unaltered; "
         f"rejected {rejected}), "
-        f"engaged {summary['engaged_s']} s"))
+        f"engaged {summary['engaged_s']} s ({kit.get('engagements', 0)} kit engagements, "
+        f"{len(following)} SteerReport1 ENABLED, wheel within {median_off:.1f} deg of the "
+        f"command at the median; {len(enabled_cmds)} distinct ENABLE=1 angles); runtime "
+        f"faults {summary['faults']}"))
