@@ -172,8 +172,7 @@ class GroundPainter:
             xc[a, cols] += f * (xc[b, cols] - xc[a, cols])
             yc[a, cols] += f * (yc[b, cols] - yc[a, cols])
             zc[a, cols] = NEAR_GROUND_M
-        u, v = self.cam.to_pixels(xc[:end], yc[:end], zc[:end])
-        pts = self.cam.fixed_grid(u, v)
+        pts = self.cam.to_fixed(xc[:end], yc[:end], zc[:end])
         # boundary j's polyline is pts[first[j]:end, j], where it reaches the near plane
         # before ``end`` (else it is not drawn)
         return pts, np.maximum(k0 - 1, 0).tolist(), (k0 < end).tolist(), end
@@ -211,8 +210,7 @@ class GroundPainter:
         wx, wy = wx.reshape(4, n).T, wy.reshape(4, n).T
         xc, yc, zc = self.cam.to_camera(pose, wx, wy, 0.0)
         keep = (zc >= NEAR_GROUND_M).all(axis=1)
-        u, v = self.cam.to_pixels(xc[keep], yc[keep], zc[keep])
-        return list(self.cam.fixed_grid(u, v)), keep
+        return list(self.cam.to_fixed(xc[keep], yc[keep], zc[keep])), keep
 
     def _fill_marks(self, img, pose: CameraPose, s_cam: float, level: float,
                     light: Light) -> None:

@@ -22,7 +22,11 @@ KINDS = ("day", "low_sun", "overcast", "dusk")
 
 @dataclass(frozen=True)
 class Light:
-    """Sun (elevation/azimuth in radians, world frame), direct and ambient strength, dusk 0..1."""
+    """Sun (elevation/azimuth in radians, world frame), direct and ambient strength, dusk 0..1.
+
+    The derived values are cached properties: pure functions of the (frozen) fields, read
+    many times per frame by the renderer.
+    """
 
     sun_elev: float
     sun_az: float
@@ -31,12 +35,12 @@ class Light:
     dusk: float  # 0 day .. 1 twilight (tints the sky, switches vehicle lights on)
     haze: float  # 0 clear .. 1 hazy (distance fog)
 
-    @property
+    @cached_property
     def ground_level(self) -> float:
         """Light on a horizontal sunlit surface (0..~1.1)."""
         return self.ambient + self.sun * max(0.0, math.sin(self.sun_elev))
 
-    @property
+    @cached_property
     def shadow_ratio(self) -> float:
         """Brightness of shadowed ground relative to sunlit ground."""
         return self.ambient / max(self.ground_level, 1e-3)
@@ -59,11 +63,11 @@ class Light:
         return ((1 - overcast) * top + overcast * grey * 0.92,
                 (1 - overcast) * hor + overcast * grey)
 
-    @property
+    @cached_property
     def sky_level(self) -> float:
         return min(1.0, 0.35 + 0.75 * self.ground_level)
 
-    @property
+    @cached_property
     def haze_reach_m(self) -> float:
         """Distance over which haze takes 63% of the contrast (exponential fog)."""
         return 3000.0 * (1.0 - self.haze) + 350.0

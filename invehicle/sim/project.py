@@ -53,6 +53,11 @@ class PinholeCamera:
         self.horizon_v = self.cy - self.fy * math.tan(calib.pitch_rad)
         self.ground_row = min(max(int(math.floor(self.horizon_v)) + 1, 0), self.height - 1)
         self.forward, self.left = self._ground_maps()
+        # for to_fixed, per number of dimensions: (cx, cy) shaped to add to u and v stacked
+        # on a first axis, and the axes that view (..., 2) points as u and v stacked so
+        self._centre = {nd: np.array([self.cx, self.cy]).reshape((2,) + (1,) * nd)
+                        for nd in range(1, 5)}
+        self._uv_axes = {nd: (nd,) + tuple(range(nd)) for nd in range(1, 5)}
 
     def pose_of(self, x: float, y: float, yaw: float) -> CameraPose:
         """The lens pose of a vehicle whose rear axle is at (x, y) heading ``yaw``."""
@@ -137,6 +142,38 @@ class PinholeCamera:
         np.minimum(v, _LIMIT, out=v)
         return u, v
 
+    def to_fixed(self, xc: np.ndarray, yc: np.ndarray, zc: np.ndarray,
+                 shift_v: int = 0) -> np.ndarray:
+        """Camera coordinates of any shape S -> int32 fixed-point pixels of shape S + (2,):
+        ``fixed_grid(*to_pixels(xc, yc, zc), shift_v)`` in half the array operations.
+
+        u and v are computed stacked in one (2, ...) array, so the offset, clamp, scaling and
+        rounding are one call each for both, and the rounding writes the int32 points
+        directly (through a transposed view); per element these are the same IEEE operations
+        in the same order (fx xc, times 1 / max(zc, near/2), plus cx, clamped, times ONE,
+        rounded to even, cast), so the points are the same. Inputs of different shapes
+        (broadcasting) or of more dimensions take the two-step path.
+        """
+        inv = np.maximum(zc, NEAR_M * 0.5)
+        shape = inv.shape
+        if (type(xc) is not np.ndarray or xc.shape != shape or yc.shape != shape
+                or len(shape) not in self._centre):
+            return self.fixed_grid(*self.to_pixels(xc, yc, zc), shift_v)
+        np.divide(1.0, inv, out=inv)
+        uv = np.empty((2,) + shape)
+        np.multiply(xc, self.fx, out=uv[0])
+        np.multiply(yc, self.fy, out=uv[1])
+        uv *= inv
+        uv += self._centre[len(shape)]
+        np.maximum(uv, -_LIMIT, out=uv)
+        np.minimum(uv, _LIMIT, out=uv)
+        uv *= self.ONE
+        pts = np.empty(shape + (2,), np.int32)
+        np.rint(uv, out=pts.transpose(self._uv_axes[len(shape)]), casting="unsafe")
+        if shift_v:
+            pts[..., 1] -= shift_v
+        return pts
+
     def fixed(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Float pixels -> int32 (N, 2) fixed-point points for cv2 drawing with ``SHIFT``."""
         pts = np.empty((len(u), 2), dtype=np.int32)
@@ -154,8 +191,7 @@ class PinholeCamera:
             xc, yc, zc = _clip_near(xc, yc, np.broadcast_to(zc, xc.shape))
             if len(zc) < 3:
                 return None
-        u, v = self.to_pixels(xc, yc, zc)
-        return self.fixed(u, v)
+        return self.to_fixed(xc, yc, zc)
 
     def polygons(self, pose: CameraPose, x: np.ndarray, y: np.ndarray,
                  z: np.ndarray | float, ordered: bool = False,
@@ -200,13 +236,18 @@ class PinholeCamera:
         xs = np.concatenate([x.reshape(-1) for x, _, _ in sets])
         ys = np.concatenate([y.reshape(-1) for _, y, _ in sets])
         xc, yc, zc = self.to_camera(pose, xs, ys, 0.0)
-        u, v = self.to_pixels(xc, yc, zc)
-        pts = self.fixed_grid(u, v, shift_v)
+        pts = self.to_fixed(xc, yc, zc, shift_v)
+        # every vertex in front of the near plane (the common case): no set needs the
+        # per-polygon test, whose answer would be "all in front" for each
+        everywhere = len(zc) == 0 or np.minimum.reduce(zc) >= NEAR_M
         out, at = [], 0
         for (x, _, ordered), size in zip(sets, sizes, strict=True):
             shape = x.shape
             part = slice(at, at + size)
             at += size
+            if everywhere:
+                out.append(list(pts[part].reshape(shape + (2,))))
+                continue
             z_set = zc[part].reshape(shape)
             front = z_set.min(axis=1) >= NEAR_M
             rows = pts[part].reshape(shape + (2,))
@@ -235,8 +276,7 @@ class PinholeCamera:
         return kept + clipped
 
     def _fixed_rows(self, xc, yc, zc, shift_v: int) -> list[np.ndarray]:
-        u, v = self.to_pixels(xc, yc, zc)
-        return list(self.fixed_grid(u, v, shift_v))
+        return list(self.to_fixed(xc, yc, zc, shift_v))
 
     def fixed_grid(self, u: np.ndarray, v: np.ndarray, shift_v: int = 0) -> np.ndarray:
         """Float pixels of any shape S -> int32 fixed-point points of shape S + (2,)."""
@@ -251,11 +291,7 @@ class PinholeCamera:
         cx, cy, cz = _clip_near(xc, yc, zc)
         if len(cz) < 3:
             return None
-        u, v = self.to_pixels(cx, cy, cz)
-        poly = self.fixed(u, v)
-        if shift_v:
-            poly[:, 1] -= shift_v
-        return poly
+        return self.to_fixed(cx, cy, cz, shift_v)
 
     def _polygons_ordered(self, xc, yc, zc, front, shift_v: int) -> list[np.ndarray]:
         if front.all():

@@ -46,6 +46,7 @@ class PropPainter:
         self.cam, self.scene = cam, scene
         self._house_geometry: tuple | None = None  # built on first use (static per scene)
         self._house_normals: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._tree_table: _TreeTable | None = None  # built on first use (static per scene)
 
     def collect(self, pose: CameraPose, s_cam: float, light: Light,
                 haze_m: float) -> list[Drawable]:
@@ -72,15 +73,17 @@ class PropPainter:
         win = props.window(s_cam + near, s_cam + far)
         if win.start == win.stop:
             return None
-        cam = self.cam
-        # to_camera's arithmetic for ground points (z = 0), without the unused camera y
-        dx, dy = props["x"][win] - pose.x, props["y"][win] - pose.y
+        cam, cols = self.cam, props.cols
+        # to_camera's arithmetic for ground points (z = 0), without the unused camera y:
+        # zc as PinholeCamera.lift computes it (ahead cp, plus (h - 0) sp)
+        dx, dy = cols["x"][win] - pose.x, cols["y"][win] - pose.y
         ahead = dx * pose.cos + dy * pose.sin
         xc = dx * pose.sin - dy * pose.cos
-        zc, _ = cam.lift(ahead, cam.h - 0.0)
+        zc = ahead * cam.cp
+        zc += (cam.h - 0.0) * cam.sp
         u = cam.cx + cam.fx * xc / np.maximum(zc, 1e-3)
         keep = (zc > 1.0) & (u > -0.6 * cam.width) & (u < 1.6 * cam.width)
-        idx = np.nonzero(keep)[0]
+        idx = keep.nonzero()[0]
         if not len(idx):  # none in view: the callers' array work on nothing is skipped
             return None
         idx += win.start
@@ -109,23 +112,20 @@ class PropPainter:
         found = self._feet_in_view(pose, "trees", s_cam, far=190.0)
         if found is None:
             return
-        t, idx, depth, right, ahead = found
+        _, idx, depth, right, ahead = found
         n = len(idx)
-        conifer = t["conifer"][idx] > 0.5
-        r, cz = t["crown_r"][idx], t["crown_z"][idx]
-        heights = np.zeros((n, 3))
-        heights[:, 1] = t["trunk_h"][idx]
-        heights[:, 2] = cz
-        heights[conifer, 2] *= 1.55  # a conifer's tip (np.where's both branches cost more)
-        u, v, _ = self._stand(right, ahead, heights)
+        table = self._tree_table
+        if table is None:
+            table = self._tree_table = _TreeTable(self.scene)
+        conifer, r = table.conifer[idx], table.crown_r[idx]
+        u, v, _ = self._stand(right, ahead, table.heights[idx])
         lo = light.ambient * 0.7 + light.sun * 0.25
         hi = light.ambient * 0.9 + light.sun * 0.75
         haze = 1.0 - np.exp(-depth / haze_m)
-        sh = t["shade"][idx][:, None]
-        green = _LEAF + sh * _LEAF_SHADE
-        green[conifer] *= _NEEDLE  # conifers are darker and bluer
         # dark crown, bright crown and trunk in one lit_many call (rows: the same arithmetic)
-        base = np.concatenate([green, green, np.broadcast_to(_TRUNK, (n, 3))])
+        base = np.empty((3 * n, 3))
+        base[:n] = base[n:2 * n] = table.green[idx]
+        base[2 * n:] = _TRUNK
         level = np.repeat(np.array([lo, hi, lo]), n)
         colours = lit_many(base, level, light, np.concatenate([haze, haze, haze]))
         sun_side = -1.0 if math.sin(light.sun_az - pose.yaw) > 0 else 1.0
@@ -181,8 +181,7 @@ class PropPainter:
         wy = ay[:, :, None] + (by - ay)[:, :, None] * tt
         wz = (height - 0.5)[:, None, None] - _WIRE_SAG + np.zeros((n, 3, 1))
         wxc, wyc, wzc = cam.to_camera(pose, wx, wy, wz)
-        wu, wv = cam.to_pixels(wxc, wyc, wzc)
-        wpix = cam.fixed_grid(wu, wv)
+        wpix = cam.to_fixed(wxc, wyc, wzc)
         wok = wzc > NEAR_M * 3
         haze = 1.0 - np.exp(-depth / haze_m)
         colours = lit_many(np.broadcast_to(_POLE, (n, 3)),
@@ -250,9 +249,7 @@ class PropPainter:
         normals = self._house_normals
         flat = verts[idx].reshape(-1, 3)  # every house in view projected in one step
         xc, yc, zc = self.cam.to_camera(pose, flat[:, 0], flat[:, 1], flat[:, 2])
-        u, v = self.cam.to_pixels(xc, yc, zc)
-        pix = np.empty((len(flat), 2), np.int32)
-        pix[:, 0], pix[:, 1] = np.rint(u * _ONE), np.rint(v * _ONE)
+        pix = self.cam.to_fixed(xc, yc, zc)
         pix, front = pix.reshape(len(idx), 10, 2), (zc >= NEAR_M).reshape(len(idx), 10)
         for k, (i, z) in enumerate(zip(idx, depth, strict=True)):
             i = int(i)
@@ -321,9 +318,8 @@ class PropPainter:
         if zc.min() < NEAR_M:
             return cam.polygon(pose, np.concatenate([x, x[::-1]]), np.concatenate([y, y[::-1]]),
                                np.concatenate([np.full(len(x), 0.55), np.full(len(x), 0.85)]))
-        u, v = cam.to_pixels(np.concatenate([right, right[::-1]]),
-                             np.concatenate([yc_lo, yc_hi[::-1]]), zc)
-        return cam.fixed(u, v)
+        return cam.to_fixed(np.concatenate([right, right[::-1]]),
+                            np.concatenate([yc_lo, yc_hi[::-1]]), zc)
 
     def _posts(self, img: np.ndarray, right: np.ndarray, ahead: np.ndarray, colour) -> None:
         """Posts (foot to 0.6 m) at the near stations; one polylines call per line width."""
@@ -335,6 +331,24 @@ class PropPainter:
         width = np.maximum(1, (0.12 * cam.fx / zc[ok, 0]).astype(int))
         for w in np.unique(width):
             cv2.polylines(img, list(pts[width == w]), False, colour, int(w), cv2.LINE_8, _S)
+
+
+class _TreeTable:
+    """What the tree layer reads of every tree that does not change: trees do not move, so
+    their columns, the heights of foot, trunk top and crown (or conifer tip) and their
+    foliage colour are computed once per scene (the same element-wise arithmetic as per
+    frame on the trees in view), and a frame takes the rows of the trees it sees."""
+
+    def __init__(self, scene: Scene) -> None:
+        t = scene.trees
+        self.conifer = t["conifer"] > 0.5
+        self.crown_r = t["crown_r"]
+        self.heights = np.zeros((len(t), 3))
+        self.heights[:, 1] = t["trunk_h"]
+        self.heights[:, 2] = t["crown_z"]
+        self.heights[self.conifer, 2] *= 1.55  # a conifer's tip
+        self.green = _LEAF + t["shade"][:, None] * _LEAF_SHADE
+        self.green[self.conifer] *= _NEEDLE  # conifers are darker and bluer
 
 
 def _geomspace(start: float, stop: float, num: int) -> np.ndarray:

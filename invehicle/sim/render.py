@@ -66,6 +66,7 @@ class Renderer:
         self._noise_neg = np.clip(-dark, 0, 255).astype(np.uint8)
         self._sprites: dict[int, np.ndarray] = {}
         self._noise_bounds = np.array([len(self._lens), 16, 16])  # lens variant, row, column
+        self._light: Light | None = None  # the light of the last frame (see _same_light)
 
     _LENS_ONE = 200.0  # lens-image value of a factor 1.0 (headroom for noise above it)
 
@@ -84,7 +85,7 @@ class Renderer:
 
     def render(self, state: FrameState) -> np.ndarray:
         """The frame for ``state``: HxWx3 uint8 BGR at the calibrated size."""
-        cam, light = self.cam, state.light
+        cam, light = self.cam, self._same_light(state.light)
         pose = cam.pose_of(state.x, state.y, state.yaw)
         s_cam, _ = self.scene.road.to_frenet(pose.x, pose.y, state.s + self.calib.mount_forward_m)
         inside = self.scene.tunnel_at(s_cam) is not None
@@ -108,6 +109,20 @@ class Renderer:
         self._glows(img, self.vehicles.glows)
         self._glare(img, pose.yaw, light, inside)
         return img
+
+    def _same_light(self, light: Light) -> Light:
+        """The last frame's Light object if ``light`` equals it, else ``light``.
+
+        A drive makes a new Light per frame, but the light changes only every few seconds;
+        reusing the equal object keeps its cached properties (tint, haze colour, key, ...)
+        and the caches keyed on its identity. Safe: a Light is frozen and everything derived
+        from it is a function of its fields, which equality compares.
+        """
+        last = self._light
+        if last is not None and (last is light or last == light):
+            return last
+        self._light = light
+        return light
 
     def _car_shade(self, light: Light):
         scene = self.scene

@@ -16,7 +16,7 @@ from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
 __all__ = ["box_vertices", "box_stack", "BOX_FACES", "face_level", "face_normals", "draw_solid",
-           "draw_solids", "local_to_world"]
+           "draw_solids", "batch_facing", "local_to_world"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
 # every face is listed counter-clockwise as seen from outside
@@ -152,32 +152,36 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
                 light: Light, haze: float, shade: float = 1.0,
                 projected: tuple[np.ndarray, np.ndarray] | None = None,
                 normals: list[tuple[np.ndarray, np.ndarray]] | None = None,
+                facing: list[list[bool]] | None = None,
                 ) -> list[dict[str, np.ndarray]]:
     """Draw several solids in order (lower ones first); all their vertices are projected in
     one step and every face's normal and facing test is vectorised (plain array arithmetic:
     np.cross costs more than the whole test on arrays this small). Only faces crossing the
-    near plane are clipped separately."""
+    near plane are clipped separately. ``facing``, with ``normals``: the facing test's
+    result per solid and face, if the caller did it already (:func:`batch_facing`)."""
     if projected is None:
         allv = np.concatenate([v for v, _, _ in solids]) if len(solids) > 1 else solids[0][0]
         xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
-        u, v = cam.to_pixels(xc, yc, zc)
-        pix = cam.fixed_grid(u, v)
+        pix = cam.to_fixed(xc, yc, zc)
         front = zc >= NEAR_M
     else:
         pix, front = projected
-    eye = np.array([pose.x, pose.y, cam.h])
-    if normals is None and len(solids) > 1 and _one_shape(solids):
-        normals, facing = _batch_facing(solids, eye)
-    else:
-        if normals is None:
-            normals = [face_normals(verts, faces) for verts, faces, _ in solids]
-        # any point of a face's plane will do for the facing test
-        facing = [(((p0 - eye) * n).sum(axis=1) < 0.0).tolist() for p0, n in normals]
+    if normals is None or facing is None:
+        eye = np.array([pose.x, pose.y, cam.h])
+        if normals is None and len(solids) > 1 and _one_shape(solids):
+            normals, facing = _batch_facing(solids, eye)
+        else:
+            if normals is None:
+                normals = [face_normals(verts, faces) for verts, faces, _ in solids]
+            # any point of a face's plane will do for the facing test
+            facing = [(((p0 - eye) * n).sum(axis=1) < 0.0).tolist() for p0, n in normals]
     out, base_index = [], 0
     in_front = front.tolist()  # per vertex; a face needs no clipping if all of its are
+    everywhere = all(in_front)  # the common case: no face is clipped
     for s, (verts, faces, colours) in enumerate(solids):
         table = _table(faces)
         n = normals[s][1]
+        own = pix[base_index:base_index + len(verts)] if base_index else pix
         shown: dict[str, np.ndarray] = {}
         for k, visible in enumerate(facing[s]):
             if not visible:
@@ -187,8 +191,8 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
             colour = colours.get(name, colours.get("*"))
             if colour is None:
                 continue
-            if all(in_front[base_index + j] for j in table.lists[k]):
-                poly = pix[table.index[k] + base_index if base_index else table.index[k]]
+            if everywhere or all(in_front[base_index + j] for j in table.lists[k]):
+                poly = own[table.index[k]]
             else:
                 pts = verts[table.lists[k]]
                 poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
@@ -205,6 +209,13 @@ def _one_shape(solids) -> bool:
     """All solids have the same faces and vertex count (a vehicle's boxes)."""
     verts0, faces0, _ = solids[0]
     return all(f is faces0 and len(v) == len(verts0) for v, f, _ in solids)
+
+
+def batch_facing(solids, eye: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]],
+                                                  list[list[bool]]]:
+    """Normals and facing test of solids of one shape, ``(verts, faces, ...)`` each, seen
+    from ``eye``: what :func:`draw_solids` computes for them (pass both back to it)."""
+    return _batch_facing(solids, eye)
 
 
 def _batch_facing(solids, eye: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]],

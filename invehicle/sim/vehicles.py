@@ -17,7 +17,7 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 from .props import Drawable
-from .solid import BOX_FACES, box_stack, box_vertices, draw_solids, local_to_world
+from .solid import BOX_FACES, batch_facing, box_stack, box_vertices, draw_solids, local_to_world
 from .traffic import CarView
 
 __all__ = ["VehiclePainter", "Glow"]
@@ -48,35 +48,57 @@ class VehiclePainter:
         # every car's position projected in one step (the same values as one at a time)
         xcs, _, zcs = self.cam.to_camera(pose, np.array([c.x for c in cars]),
                                          np.array([c.y for c in cars]), 0.0)
+        seen: list[tuple[CarView, float]] = []
         for car, x_cam, z in zip(cars, xcs.tolist(), zcs.tolist(), strict=True):
             if z < -car.length or z > 260.0:
                 continue
             u = self.cam.cx + self.cam.fx * x_cam / max(z, 0.5)
             if z > 2.0 and not -0.8 * self.cam.width < u < 1.8 * self.cam.width:
                 continue
-            out.append((max(z, 0.1), self._car_fn(pose, car, z, light, haze_m, lights_on,
-                                                  shade_of(car))))
+            seen.append((car, z))
+        if not seen:
+            return out
+        # every box of every car in view, and their lamp quads, projected and tested for
+        # facing in one step: each vertex's and each face's arithmetic is the one a car by
+        # car (or part by part) projection does, so the same pixels
+        parts = []
+        for car, z in seen:
+            hl, hw = car.length / 2, car.width / 2
+            # level of detail: beyond 70 m (a car is then < 25 px wide at 640x480) one box
+            solids = (self._solids(car, hl, hw, car.height) if z < 70.0
+                      else self._far_solid(car, hl, hw))
+            parts.append((solids, self._lamp_quads(pose, car, hl, hw)))
+        cam = self.cam
+        allv = np.concatenate([a for solids, quads in parts
+                               for a in [v for v, _ in solids] + [quads.reshape(12, 3)]])
+        xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
+        pix = cam.to_fixed(xc, yc, zc)
+        front = zc >= NEAR_M
+        boxes = [(v, BOX_FACES, c) for solids, _ in parts for v, c in solids]
+        normals, facing = batch_facing(boxes, np.array([pose.x, pose.y, cam.h]))
+        at, box = 0, 0
+        for (car, z), (solids, quads) in zip(seen, parts, strict=True):
+            nv, nb = 8 * len(solids), len(solids)
+            lamps = slice(at + nv, at + nv + 12)
+            out.append((max(z, 0.1), self._car_fn(
+                pose, car, z, light, haze_m, lights_on, shade_of(car), boxes[box:box + nb],
+                (pix[at:at + nv], front[at:at + nv]), normals[box:box + nb],
+                facing[box:box + nb], quads, zc[lamps].reshape(3, 4),
+                pix[lamps].reshape(3, 4, 2))))
+            at, box = at + nv + 12, box + nb
         return out
 
     def _car_fn(self, pose, car: CarView, z: float, light: Light, haze_m: float,
-                lights_on: float, shade: float):
+                lights_on: float, shade: float, boxes, projected, normals, facing,
+                quads: np.ndarray, lamp_zc: np.ndarray, lamp_pix: np.ndarray):
+        """Draw call for one car: its boxes (with their projection, normals and facing
+        test) and its lamp quads (world corners, depths, fixed-point pixels)."""
         haze = 1.0 - math.exp(-max(z, 0.0) / haze_m)
-        hl, hw, height = car.length / 2, car.width / 2, car.height
-        # level of detail: beyond 70 m (a car is then < 25 px wide at 640x480) one box will do
-        solids = self._solids(car, hl, hw, height) if z < 70.0 else self._far_solid(car, hl, hw)
 
         def draw(img: np.ndarray) -> None:
-            # the boxes' vertices and the lamp quads' corners projected in one step (each
-            # vertex's arithmetic is the one a projection per part would do)
-            quads = self._lamp_quads(pose, car, hl, hw)
-            cam, nv = self.cam, 8 * len(solids)
-            allv = np.concatenate([v for v, _ in solids] + [quads.reshape(12, 3)])
-            xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
-            pix = cam.fixed_grid(*cam.to_pixels(xc, yc, zc))
-            draw_solids(img, cam, pose, [(verts, BOX_FACES, c) for verts, c in solids], light,
-                        haze, shade, projected=(pix[:nv], zc[:nv] >= NEAR_M))
-            self._lamps(img, pose, car, light, haze, lights_on, z, quads,
-                        zc[nv:].reshape(3, 4), pix[nv:].reshape(3, 4, 2))
+            draw_solids(img, self.cam, pose, boxes, light, haze, shade, projected=projected,
+                        normals=normals, facing=facing)
+            self._lamps(img, pose, car, light, haze, lights_on, z, quads, lamp_zc, lamp_pix)
         return draw
 
     @staticmethod
