@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import os
 
-__all__ = ["PLANT_PRIORITY", "RUNTIME_PRIORITY", "request_realtime"]
+__all__ = ["PLANT_PRIORITY", "RUNTIME_PRIORITY", "freeze_startup_objects", "request_realtime"]
 
 log = logging.getLogger(__name__)
 
@@ -48,3 +48,22 @@ def request_realtime(priority: int = PLANT_PRIORITY) -> str:
         log.warning("no higher priority granted (%s): on a busy machine deadlines may be "
                     "missed", exc)
         return "normal"
+
+
+def freeze_startup_objects() -> int:
+    """Move every object alive now out of the garbage collector's reach (``gc.freeze``).
+
+    Why: a full (generation 2) collection traverses every tracked object, and a loop process
+    holds hundreds of thousands of long-lived ones after start-up (the world and its scenery,
+    the codecs, the model's session, the imported libraries). When such a collection fell in
+    the middle of a frame it stalled it by about 10 ms: the plant's capture-to-publish p99 was
+    22 ms against a 5 ms median in a 20 s run, and 7-12 ms with this call (measured on this
+    machine, 2026-12-25). The objects frozen are the ones that live until exit anyway, so
+    nothing that would have been freed is kept; cycles made later are still collected. Call
+    once, after start-up and before the loop; returns how many objects were frozen.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()

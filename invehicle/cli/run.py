@@ -11,7 +11,7 @@ import signal
 import sys
 import threading
 
-from ..realtime import RUNTIME_PRIORITY
+from ..realtime import RUNTIME_PRIORITY, freeze_startup_objects
 from ..timecheck import MAX_CLOCK_OFFSET_S
 from ._common import (
     add_bus_option,
@@ -114,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
     previous = _install_signals(runtime, args.engage)
     try:
         runtime.start()
+        freeze_startup_objects()  # no full collection walks the model and codecs mid-frame
         print(f"invehicle run: run folder {runtime.folder.root}; engage {args.engage}"
               + (" (SIGUSR1 or Enter engages, SIGUSR2 or Enter disengages)"
                  if args.engage == "manual" else ""), file=sys.stderr, flush=True)

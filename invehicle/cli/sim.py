@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..realtime import PLANT_PRIORITY, request_realtime
+from ..realtime import PLANT_PRIORITY, freeze_startup_objects, request_realtime
 from ._common import (
     add_bus_option,
     add_force_option,
@@ -204,6 +204,7 @@ def _run(args: argparse.Namespace) -> int:
         plant = Plant(cfg, bus, camera=camera, truth=truth)
         _stop_on_signals(plant)
         signal.signal(signal.SIGUSR1, lambda *_: plant.request_takeover())  # fault tests
+        freeze_startup_objects()  # no full collection walks the world mid-frame
         summary = plant.run()
     finally:
         for closable in (camera, truth):
