@@ -6,6 +6,8 @@ lock-step evaluator does: what is judged holds at any speed.
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import can
 import pytest
 
@@ -43,7 +45,7 @@ def test_the_plant_streams_at_its_camera_rate_with_consecutive_numbers(fps: int)
     frames = camera.frames
     assert len(frames) == ticks * SIM_DT * fps  # 40, 20 or 10 frames
     assert [f.seq for f in frames] == list(range(len(frames)))
-    gaps = {round((b.capture_ns - a.capture_ns) / 1e9, 6) for a, b in zip(frames, frames[1:])}
+    gaps = {round((b.capture_ns - a.capture_ns) / 1e9, 6) for a, b in pairwise(frames)}
     assert gaps == {round(1.0 / fps, 6)}
     assert all(f.image.shape == (48, 64, 3) for f in frames)
     assert plant.report(runlog, 1002.0)["camera_fps"] == fps
