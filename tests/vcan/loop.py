@@ -51,6 +51,10 @@ CAMERA_FPS = 5
 # both, the plant stalls (its simulated time pauses, the kit's clocks too) and sends less,
 # instead of the runtime's reader falling seconds behind a plant that runs on.
 PLANT_NICE = 10
+# ... and so it reads its SteerCmd frames late, in bursts: an 8 MiB receive buffer keeps every
+# one of them while it waits (with the default, about 200 KiB, a niced plant starved by the
+# host's tests lost 4,130 of 9,285 in one run), so the kit still judges each frame sent.
+PLANT_RCVBUF = 8 << 20
 # The runtime's start-up in the emulated guest (imports, the ONNX model, the bus) took 40 s on a
 # half-busy host (80-250 s with torch), and takes as long as the host's load makes it: inside
 # the VM it is waited for until the group's
@@ -112,7 +116,8 @@ class ClosedLoop:
             "--safety", str(SAFETY), "--max-late", "2", "--max-gap", "2",
             "--duration", lifetime), self.folder)
         self.procs["plant"] = spawn("plant", ["nice", "-n", str(PLANT_NICE), *invehicle(
-            "sim", "run", "--bus", bus, "--seed", "7", "--duration", lifetime,
+            "sim", "run", "--bus", f"{bus},rcvbuf={PLANT_RCVBUF}", "--seed", "7",
+            "--duration", lifetime,
             "--camera-out", self.camera, "--camera-fps", str(CAMERA_FPS), "--size", "320x240",
             "--report", str(self.folder / "plant.json"))], self.folder)
         self.started = time.monotonic()
