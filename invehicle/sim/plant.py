@@ -149,6 +149,11 @@ class Plant:
                 k += 1
                 next_tick += SIM_DT
         finally:
+            # What arrived after the last tick is judged too: a plant that is stopped while
+            # frames wait in its socket (a starved one reads in bursts) would otherwise
+            # never count commands that were on the bus, and its report would say the kit
+            # received fewer than were sent.
+            self._drain()
             if self._writer is not None:
                 self._writer.stop()
         report = self.report(runlog, time.time())
