@@ -7,8 +7,9 @@ least :data:`RUN_S` after it came up, at most :data:`MAX_RUN_S`), and the closed
 ordered last, only judges what it left behind.
 
 Processes: ``candump -L`` (SteerCmd only, a kernel filter) as the independent witness,
-``invehicle sim run`` (the plant: SteerReport1/VehicleVelocity out, SteerCmd in, its kit checks
-CRC, counter and timeout; camera frames on an ipc:// stream) and ``invehicle run
+``invehicle sim run`` (the plant, started first; SteerReport1/VehicleVelocity out, SteerCmd
+in, its kit checks CRC, counter and timeout; camera frames on an ipc:// stream) and, once the
+plant's socket is open, ``invehicle run
 --kernel-filters --engage auto`` (reader, state estimator, ONNX model, safety, 50 Hz
 commander). ``python -m cantools decode`` starts with the loop (its start-up overlaps) and gets
 the capture on its stdin at the end.
@@ -100,38 +101,51 @@ class ClosedLoop:
         self._thread = threading.Thread(target=self._drive, name="closed-loop", daemon=True)
 
     def start(self) -> None:
-        bus = f"socketcan:{self.iface}"
         self.procs["cantools"] = spawn("cantools", [
             sys.executable, "-c", _NO_PLOT, "decode", "--single-line", "--no-decode-choices",
             str(dbc_dir() / "dbw.dbc")], self.folder, pipe=True)
         before = raw_sockets(self.iface)
         self.procs["candump"] = spawn("steercmd.log", [
             "candump", "-L", "-r", str(8 << 20), f"{self.iface},{CMD_ID:03X}:7FF"], self.folder)
-        self._wait_sockets(before, 1, 120)
+        self._wait_sockets(before, 1, 120, "candump")
         self.ready_wait = ready_wait_s()
-        lifetime = str(round(self.ready_wait + MAX_RUN_S + 300))  # a backstop; the thread stops them
-        self.procs["runtime"] = spawn("runtime", invehicle(
-            "run", "--bus", bus, "--camera", self.camera, "--checkpoint", str(self.model),
-            "--engage", "auto", "--kernel-filters", "--out", str(self.run_dir),
-            "--safety", str(SAFETY), "--max-late", "2", "--max-gap", "2",
-            "--duration", lifetime), self.folder)
+        self.lifetime = str(round(self.ready_wait * 2 + MAX_RUN_S + 300))  # a backstop only
+        self._before_plant = raw_sockets(self.iface)
+        # The plant first, and the runtime only once the plant's socket is open (in the
+        # thread): a command sent before the plant listens is on the bus (candump has it) but
+        # never reaches the kit, and in the guest the plant's start-up (the world, the
+        # renderer) can take longer than the ONNX runtime's.
         self.procs["plant"] = spawn("plant", ["nice", "-n", str(PLANT_NICE), *invehicle(
-            "sim", "run", "--bus", f"{bus},rcvbuf={PLANT_RCVBUF}", "--seed", "7",
-            "--duration", lifetime,
+            "sim", "run", "--bus", f"socketcan:{self.iface},rcvbuf={PLANT_RCVBUF}",
+            "--seed", "7", "--duration", self.lifetime,
             "--camera-out", self.camera, "--camera-fps", str(CAMERA_FPS), "--size", "320x240",
             "--report", str(self.folder / "plant.json"))], self.folder)
-        self.started = time.monotonic()
         self._thread.start()
 
-    def _wait_sockets(self, before: set[str], n: int, timeout: float) -> None:
+    def _start_runtime(self) -> None:
+        self._wait_sockets(self._before_plant, 1, self.ready_wait, "the plant")
+        self.procs["runtime"] = spawn("runtime", invehicle(
+            "run", "--bus", f"socketcan:{self.iface}", "--camera", self.camera,
+            "--checkpoint", str(self.model),
+            "--engage", "auto", "--kernel-filters", "--out", str(self.run_dir),
+            "--safety", str(SAFETY), "--max-late", "2", "--max-gap", "2",
+            "--duration", self.lifetime), self.folder)
+        self.started = time.monotonic()
+
+    def _wait_sockets(self, before: set[str], n: int, timeout: float, who: str) -> None:
         deadline = time.monotonic() + timeout
         while len(raw_sockets(self.iface) - before) < n:
             if time.monotonic() > deadline:
-                raise AssertionError(f"candump not listening on {self.iface}")
+                raise AssertionError(f"{who} not listening on {self.iface} after {timeout:.0f} s")
+            plant = self.procs.get("plant")
+            if plant is not None and plant.popen.poll() is not None:
+                raise AssertionError(f"the plant exited {plant.popen.returncode}: "
+                                     f"{plant.err()[-2000:]}")
             time.sleep(0.1)
 
     def _drive(self) -> None:
         try:
+            self._start_runtime()
             runtime = self.procs["runtime"]
             deadline = self.started + self.ready_wait
             while "run folder" not in runtime.err():
@@ -170,6 +184,8 @@ class ClosedLoop:
     def _stop(self) -> None:
         """The runtime first (its last command is ENABLE=0), then the plant, then the witness."""
         for name, sig in (("runtime", signal.SIGTERM), ("plant", signal.SIGTERM)):
+            if name not in self.procs:  # the runtime, when the plant never came up
+                continue
             proc = self.procs[name].popen
             if proc.poll() is None:
                 proc.send_signal(sig)

@@ -71,8 +71,9 @@ def _in_order_within(small: list, big: list) -> bool:
 def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant(
         closed_loop: ClosedLoop, record_property):
     loop = closed_loop
-    # its own bounds: the start-up wait, the run until engaged, the stop (the thread ends by then)
-    loop.wait(timeout=loop.ready_wait + MAX_RUN_S + 180)
+    # its own bounds: the plant's and the runtime's start-up waits, the run until engaged, the
+    # stop (the thread ends by then)
+    loop.wait(timeout=2 * loop.ready_wait + MAX_RUN_S + 180)
     tails = "\n".join(f"--- {n} ---\n{p.err()[-1500:]}" for n, p in loop.procs.items())
     assert loop.error is None, f"{loop.error}\n{tails}"
     assert loop.rc == {"runtime": 0, "plant": 0}, tails
