@@ -344,8 +344,7 @@ def commander_ticks(run_dir: Path) -> Ticks:
                  [bool(x) for x in table["sent"]], [int(x) for x in table["enable"]])
 
 
-def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float,
-                         max_shift: float = 0.0) -> dict[str, float]:
+def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) -> dict[str, float]:
     """Fail unless every command on the bus, and every gap between two, is what the
     commander's own record of the same run explains; returns figures for the summary.
 
@@ -363,10 +362,6 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float,
     thread, joining it) are each taken as no longer than that worst lateness. A commander that
     went silent without its own lateness showing it (a hung or dead thread, frames the kernel
     never carried) fails.
-
-    ``max_shift``: how far the commander's phase lock may move one deadline later (its
-    ``acquire_s``, a quarter period, until it first engages; ``slew_s`` after): every tick's
-    gap may be longer by that much. 0 for a commander without predictions to lock to.
     """
     sent = [k for k, ok in enumerate(ticks.sent) if ok]
     assert len(bus_t) == len(sent), f"{len(bus_t)} commands on the bus, {len(sent)} sent"
@@ -381,10 +376,10 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float,
     for k in range(1, n):
         if k < n - 2:  # a tick: the tick after it shows what held this one up
             after = late[k + 1]
-            bound = 2 * period + late[k] + after - (ticks.t_sent[k] - ticks.t[k]) + max_shift
+            bound = 2 * period + late[k] + after - (ticks.t_sent[k] - ticks.t[k])
         elif k == n - 2:  # the last tick: no tick after it, so its delay is taken as <= worst
             after = worst
-            bound = period + late[k] + worst + max_shift
+            bound = period + late[k] + worst
         else:  # stop's final frame
             after = worst
             bound = 2 * period + 2 * worst

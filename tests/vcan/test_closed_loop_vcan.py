@@ -105,9 +105,7 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     assert [int(sig["ENABLE"]) for sig in signals] == [e for e, ok in
                                                    zip(ticks.enable, ticks.sent, strict=True) if ok]
     period = summary["commander"]["period_ms"] / 1e3
-    # a live commander; its phase lock may move a deadline by a quarter period per tick until
-    # it first engages (Commander.acquire_s), so each gap may be that much longer
-    gaps = check_commander_gaps([f.t for f in captured], ticks, period, max_shift=period / 4)
+    gaps = check_commander_gaps([f.t for f in captured], ticks, period)  # a live commander
 
     logged = read_frames(loop.run_dir / "bus.log")
     ours = [f for f in logged if f.can_id == CMD_ID]

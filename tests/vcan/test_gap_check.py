@@ -66,21 +66,3 @@ def test_a_command_outside_its_tick_fails():
     bus[2] += 0.01
     with pytest.raises(AssertionError, match="command 2 on the bus"):
         check_commander_gaps(bus, ticks, PERIOD)
-
-
-def test_phase_lock_moves_are_allowed_only_up_to_the_shift_passed():
-    """Slow sends (15 ms, as in the starved guest) leave a 25 ms bound; a grid moved later by
-    up to a quarter period (the lock acquiring before its first engagement) makes a 27 ms gap
-    with every tick on time: explained with ``max_shift=period/4``, not without it, and a
-    whole extra period (a hung tick) is not explained either way."""
-    send = [0.015] * 10
-    t = [k * PERIOD for k in range(5)]
-    t += [t[-1] + PERIOD + 0.007 + k * PERIOD for k in range(5)]  # one 27 ms gap
-    ticks = _ticks(t, send, [0.0] * 10)
-    check_commander_gaps(_bus(ticks), ticks, PERIOD, max_shift=PERIOD / 4)
-    with pytest.raises(AssertionError, match="silent 0.027 s before row 5"):
-        check_commander_gaps(_bus(ticks), ticks, PERIOD)
-    t2 = t[:5] + [x + PERIOD for x in t[5:]]
-    ticks2 = _ticks(t2, send, [0.0] * 10)
-    with pytest.raises(AssertionError, match="silent 0.047 s before row 5"):
-        check_commander_gaps(_bus(ticks2), ticks2, PERIOD, max_shift=PERIOD / 4)
