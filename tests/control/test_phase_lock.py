@@ -178,3 +178,93 @@ def test_the_thread_runs_phase_locked() -> None:
     stats = cmd.stats()
     assert stats["ticks"] >= 2 and stats["tick_errors"] == stats["ticks"]  # inputs() is None
     assert stats["phase_lock"]["wait_ms"] is not None
+
+
+def _jittery_drive(cmd: Commander, with_delays: bool, seconds: float = 60.0, seed: int = 0,
+                   offset_s: float = 0.0) -> tuple[list[float], list[float]]:
+    """Engaged, frames captured every 50 ms exactly; each prediction ready 8 ms after its
+    capture plus 0-1.5 ms, and one in ten a further 1.5-3.5 ms late (a slow percent, as the
+    demo's render and GIL give). Returns each frame's capture-to-tick latency and the grid's
+    shifts. ``offset_s`` is added to every reported delay (a camera clock that is off)."""
+    import random
+
+    rng = random.Random(seed)
+    cmd.safety.state = EngageState.ENGAGED
+    slew, reach = cmd._lock_limits()
+    latencies, shifts = [], []
+    deadline, k = 0.0137, 0
+    delay = 0.008 + rng.uniform(0, 0.0015)
+    while deadline < seconds:
+        while 0.05 * k + delay <= deadline:
+            ready = 0.05 * k + delay
+            cmd.note_ready(ready, delay + offset_s if with_delays else None)
+            latencies.append(deadline - 0.05 * k)
+            k += 1
+            delay = 0.008 + rng.uniform(0, 0.0015)
+            if rng.random() < 0.1:
+                delay += rng.uniform(0.0015, 0.0035)
+        shift = cmd._phase_shift(deadline + cmd.period, slew, reach)
+        assert abs(shift) <= slew + 1e-12
+        shifts.append(shift)
+        deadline += cmd.period + shift
+    return latencies, shifts
+
+
+def _p99(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[int(0.99 * (len(ordered) - 1))]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_locked_to_the_camera_the_slow_percent_no_longer_waits_a_period(seed: int) -> None:
+    """The ready-time lock puts the tick just after the typical prediction, so the slow ones
+    of the shorter-waiting frame of each pair wait a whole period: those are the p99. Locked
+    to capture + the 99th percentile of the delays, the tick waits for them instead."""
+    by_ready, by_capture = _commander(), _commander()
+    try:
+        ready_lat, _ = _jittery_drive(by_ready, with_delays=False, seed=seed)
+        capture_lat, _ = _jittery_drive(by_capture, with_delays=True, seed=seed)
+        assert by_ready.stats()["phase_lock"]["reference"] == "ready"
+        lock = by_capture.stats()["phase_lock"]
+    finally:
+        by_ready.bus.shutdown()
+        by_capture.bus.shutdown()
+    assert lock["reference"] == "capture"
+    # past the bulk (8-9.5 ms) and most of the tail, short of the slowest (13 ms) + 0.5 margin
+    assert 11.0 < lock["target_delay_ms"] < 13.5
+    ready_lat, capture_lat = ready_lat[200:], capture_lat[200:]  # locked
+    # a frame that missed its tick waited a whole period: more than target + 10 ms + jitter
+    bound = lock["target_delay_ms"] / 1e3 + 0.010 + 0.001
+    missed = sum(lat > bound for lat in capture_lat) / len(capture_lat)
+    assert missed <= 0.01
+    assert sum(lat > bound for lat in ready_lat) / len(ready_lat) > 2 * missed + 0.005
+    assert _p99(capture_lat) < _p99(ready_lat) - 0.005
+    assert _p99(capture_lat) < bound
+
+
+def test_a_constant_error_in_the_delays_cancels() -> None:
+    """A camera clock an hour off shifts every reported delay by the same amount; the target
+    (ready - delay + quantile of the delays) does not move, nor does the grid."""
+    exact, off = _commander(), _commander()
+    try:
+        lat_exact, shifts_exact = _jittery_drive(exact, with_delays=True, seconds=10.0)
+        lat_off, shifts_off = _jittery_drive(off, with_delays=True, seconds=10.0,
+                                             offset_s=3600.0)
+    finally:
+        exact.bus.shutdown()
+        off.bus.shutdown()
+    assert shifts_off == pytest.approx(shifts_exact, abs=1e-9)
+    assert lat_off == pytest.approx(lat_exact, abs=1e-9)
+
+
+def test_a_non_finite_delay_falls_back_to_the_ready_times() -> None:
+    cmd, plain = _commander(), _commander()
+    try:
+        for k in range(8):
+            cmd.note_ready(0.0123 + 0.05 * k, float("nan") if k == 5 else 0.0123)
+            plain.note_ready(0.0123 + 0.05 * k)
+        assert cmd._phase_shift(0.41) == plain._phase_shift(0.41)
+        assert cmd.stats()["phase_lock"]["reference"] == "ready"
+    finally:
+        cmd.bus.shutdown()
+        plain.bus.shutdown()
