@@ -78,14 +78,8 @@ def add_subparser(subparsers) -> None:
                              "applies")
     parser.add_argument("--fixed-phase", action="store_true",
                         help="keep the 50 Hz command grid at the phase it starts with (default: "
-                             "phase-locked to the camera, so a command goes out just after "
-                             "the delay most predictions meet; the period stays 20 ms either "
-                             "way)")
-    parser.add_argument("--lock-reference", choices=("camera", "ready"), default="camera",
-                        help="what the phase lock aims at: each frame's capture + the 99th "
-                             "percentile of the capture-to-prediction delays (camera, the "
-                             "default), or each prediction's ready time + 2 ms (ready, the "
-                             "lock before 2026-12-25; for comparison)")
+                             "phase-locked to the predictions, so a command goes out about 2 "
+                             "ms after one; the period stays 20 ms either way)")
     parser.add_argument("--kernel-filters", action="store_true",
                         help="receive only the profile's messages (socketcan: in the kernel); "
                              "bus.log then holds only those")
@@ -114,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
                         camera_offset_s=args.camera_offset, kernel_filters=args.kernel_filters,
                         realtime=args.realtime, threads=args.threads, device=args.device,
                         max_gap_s=args.max_gap, max_late_s=args.max_late,
-                        phase_lock=not args.fixed_phase, lock_reference=args.lock_reference,
+                        phase_lock=not args.fixed_phase,
                         command=tuple(sys.argv))
     runtime = open_runtime(cfg)
     previous = _install_signals(runtime, args.engage)

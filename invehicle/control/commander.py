@@ -23,8 +23,7 @@ frame per period, but its phase follows the camera. The model thread reports eac
 as it becomes ready, with how long after its frame's capture that was (:meth:`note_ready`).
 Capture times are the camera's own regular beat, so the lock aims each tick at "the frame's
 capture + the delay that 99% of recent predictions met" (``lock_quantile`` of the last
-``delay_window`` delays, 20 s at 20 FPS, at most ``tail_cap_s``, 4 ms, past their median,
-plus ``tail_margin_s``, 0.5 ms), and before each
+``delay_window`` delays, 20 s at 20 FPS, plus ``tail_margin_s``, 0.5 ms), and before each
 tick moves the grid by at most ``slew_s`` (0.25 ms) per period towards the phase that gives
 those targets the shortest mean wait. What matters downstream is the command's age, capture to
 bus, at its tail: a tick just after the typical prediction (the mean of ready times) leaves
@@ -101,7 +100,7 @@ class Commander:
                  phase_lock: bool = False, margin_s: float = 0.002,
                  slew_s: float = 0.00025, acquire_s: float | None = None,
                  lock_quantile: float = 0.99, delay_window: int = 400,
-                 tail_margin_s: float = 0.0005, tail_cap_s: float = 0.004) -> None:
+                 tail_margin_s: float = 0.0005) -> None:
         spec = profile.command
         if spec is None or spec.kind != "angle":
             kind = "none" if spec is None else spec.kind
@@ -121,7 +120,6 @@ class Commander:
         self.acquire_s = self.period / 4 if acquire_s is None else acquire_s
         self._engaged_once = False  # the fast acquisition ends for good at the first engage
         self.lock_quantile, self.tail_margin_s = lock_quantile, tail_margin_s
-        self.tail_cap_s = tail_cap_s
         # (ready, captured) per recent prediction, monotonic clock; one tuple per append, so
         # the commander thread never reads a ready time without its capture time
         self._ready: deque[tuple[float, float]] = deque(maxlen=20)
@@ -287,20 +285,13 @@ class Commander:
         ``tail_margin_s``) when every one of them came with its delay; else the ready times
         plus ``margin_s``. The capture times are the camera's regular beat, so these targets
         do not jitter with the model, and the tick waits for the slow percent of predictions
-        instead of leaving them a whole period to wait.
-
-        The wait is capped at ``tail_cap_s`` past the median delay: on a loaded machine the
-        tail is long (a p99 of 30 ms against a median of 9 in a demo beside other jobs), and
-        waiting for it would age every command by 20 ms to spare one in a hundred a period.
-        (Replayed on the frames of 15 recorded demos, a 4 ms cap gave the lowest p99 in the
-        quiet ones and changed the loaded ones by less than their run-to-run spread.)"""
+        instead of leaving them a whole period to wait."""
         if len(self._delays) >= 4 and np.isfinite(captured).all():
             noted, delay = self._delay_q
             if noted != self._noted:  # 20 times a second, not at every 50 Hz tick
                 noted = self._noted
-                median, slow = np.quantile(np.fromiter(list(self._delays), dtype=float),
-                                           (0.5, self.lock_quantile))
-                delay = float(min(slow, median + self.tail_cap_s)) + self.tail_margin_s
+                delay = float(np.quantile(np.fromiter(list(self._delays), dtype=float),
+                                          self.lock_quantile)) + self.tail_margin_s
                 self._delay_q = (noted, delay)
             self.phase["reference"], self.phase["target_delay_ms"] = "capture", delay * 1e3
             return captured + delay

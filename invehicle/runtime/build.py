@@ -35,7 +35,7 @@ from ..errors import ConfigError
 from ..realtime import RUNTIME_PRIORITY, request_realtime
 from ..timecheck import check_clock_offset
 from ..vehicle.profile import load_profile
-from .pipeline import LOCK_REFERENCES, Runtime
+from .pipeline import Runtime
 from .predictor import Predictor, file_sha256, load_predictor
 from .runfolder import RunFolder, new_run_dir
 
@@ -68,8 +68,7 @@ class RuntimeConfig:
     max_gap_s: float = 0.25
     # a frame older than this when it is aligned is dropped (the aligner's ``late``)
     max_late_s: float = 0.2
-    phase_lock: bool = True  # the commander's grid follows the camera (commander.py)
-    lock_reference: str = "camera"  # or "ready": the lock's targets (Commander._targets)
+    phase_lock: bool = True  # the commander's grid follows the predictions (commander.py)
     command: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -85,9 +84,6 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
         raise ConfigError(f"--engage {cfg.engage!r}: expected one of {', '.join(ENGAGE_MODES)}")
     if not cfg.max_gap_s > 0:
         raise ConfigError(f"max gap must be positive, got {cfg.max_gap_s}")
-    if cfg.lock_reference not in LOCK_REFERENCES:
-        raise ConfigError(f"lock reference {cfg.lock_reference!r}: expected one of "
-                          f"{', '.join(LOCK_REFERENCES)}")
     parse_bus_spec(cfg.bus)  # syntax errors before anything is loaded or opened
     parse_camera_spec(cfg.camera)
     profile = load_profile(cfg.vehicle)
@@ -112,8 +108,7 @@ def open_runtime(cfg: RuntimeConfig, *, bus: can.BusABC | None = None,
                           Safety(safety_cfg, profile.override_torque), folder,
                           camera_offset_s=offset, max_gap_s=cfg.max_gap_s,
                           max_late_s=cfg.max_late_s,
-                          kernel_filters=cfg.kernel_filters, phase_lock=cfg.phase_lock,
-                          lock_reference=cfg.lock_reference)
+                          kernel_filters=cfg.kernel_filters, phase_lock=cfg.phase_lock)
     except Exception:  # nothing opened here may outlive a failed start
         if owned_camera is not None:
             owned_camera.close()

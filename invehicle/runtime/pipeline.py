@@ -55,9 +55,6 @@ from .latency import CommandMatcher, LatencyStats
 from .predictor import Predictor
 from .runfolder import RunFolder
 
-# what the commander's phase lock aims at: capture + a delay quantile, or the ready times
-LOCK_REFERENCES = ("camera", "ready")
-
 __all__ = ["E2EWatch", "Runtime"]
 
 log = logging.getLogger(__name__)
@@ -138,10 +135,7 @@ class Runtime:
                  aligner: FrameStateAligner | None = None, camera_offset_s: float = 0.0,
                  max_gap_s: float = 0.25, max_late_s: float = 0.2,
                  kernel_filters: bool = False,
-                 clock: Callable[[], float] = time.time, phase_lock: bool = True,
-                 lock_reference: str = "camera") -> None:
-        if lock_reference not in LOCK_REFERENCES:  # open_runtime checks a user's value first
-            raise ValueError(f"lock_reference {lock_reference!r} not in {LOCK_REFERENCES}")
+                 clock: Callable[[], float] = time.time, phase_lock: bool = True) -> None:
         self.profile, self.bus, self.camera, self.predictor = profile, bus, camera, predictor
         self.safety, self.folder, self.clock = safety, folder, clock
         self.estimator = estimator or StateEstimator(profile)
@@ -149,7 +143,6 @@ class Runtime:
                                                     offset_s=camera_offset_s, clock=clock,
                                                     max_late_s=max_late_s)
         self.max_gap_s, self.kernel_filters = max_gap_s, kernel_filters
-        self.lock_reference = lock_reference
         self.reader = VehicleReader(profile, clock=clock)
         self.board = InputBoard(self.estimator, clock=clock)
         self.e2e = E2EWatch(self.reader, profile.watched_messages, safety.config.e2e_window)
@@ -406,10 +399,8 @@ class Runtime:
             self.counts["predictions_not_finite"] += 1
         self.matcher.expect(aligned.t, row)  # before posting: no tick can carry it unseen
         self.board.note_prediction(aligned.t, float(pred.angle_rad))
-        # the phase lock aims the grid at capture + the delay most predictions meet (or, with
-        # lock_reference "ready", at this moment + 2 ms)
-        delay = self.clock() - row["t_frame"] if self.lock_reference == "camera" else None
-        self.commander.note_ready(delay_s=delay)
+        # the phase lock aims the grid at capture + the delay most predictions meet
+        self.commander.note_ready(delay_s=self.clock() - row["t_frame"])
 
     def _feedback(self, aligned: AlignedFrame) -> tuple[float, float, float] | None:
         state = aligned.state

@@ -268,32 +268,3 @@ def test_a_non_finite_delay_falls_back_to_the_ready_times() -> None:
     finally:
         cmd.bus.shutdown()
         plain.bus.shutdown()
-
-
-def test_a_long_tail_does_not_age_every_command() -> None:
-    """A loaded machine: one prediction in 20 comes 20-30 ms late. Waiting for their 99th
-    percentile would put every frame's tick 20 ms later; the target stays within
-    ``tail_cap_s`` of the median delay instead."""
-    import math
-    import random
-    import statistics
-
-    rng = random.Random(7)
-    delays = [0.008 + rng.uniform(0, 0.0015) + (rng.uniform(0.02, 0.03) if rng.random() < 0.05
-                                                else 0.0) for _ in range(400)]
-    capped, uncapped = _commander(), _commander()
-    uncapped.tail_cap_s = math.inf
-    try:
-        for k, delay in enumerate(delays):
-            for cmd in (capped, uncapped):
-                cmd.note_ready(0.05 * k + delay, delay)
-        for cmd in (capped, uncapped):
-            cmd._phase_shift(0.05 * len(delays) + 0.02)
-        median = statistics.median(delays)
-        target = capped.stats()["phase_lock"]["target_delay_ms"] / 1e3
-        assert target == pytest.approx(median + capped.tail_cap_s + capped.tail_margin_s,
-                                       abs=1e-9)
-        assert uncapped.stats()["phase_lock"]["target_delay_ms"] / 1e3 > median + 0.015
-    finally:
-        capped.bus.shutdown()
-        uncapped.bus.shutdown()

@@ -168,8 +168,6 @@ def test_sigkill_loses_nothing_but_the_last_second(loop):
          f"{kill - np.nanmax(frames['t_received']):.2f} s, summary "
          f"{kill - summary['now']:.2f} s before the kill")
     assert not summary["final"] and summary["now"] >= last_row - 1.5, (summary["now"], last_row)
-    # the runtime reported each prediction's delay since capture: the lock aimed at the camera
-    assert summary["commander"]["phase_lock"]["reference"] == "capture", summary["commander"]
     assert last_row <= kill and np.nanmax(frames["t_received"]) <= kill
     recorded, ours = loop["tmp"] / "bus.log", run / "bus.log"
     for frame_id, rx in ((CMD_ID, False), (REPORT_ID, True)):

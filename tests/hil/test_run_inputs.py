@@ -32,8 +32,6 @@ def _one_line_error(proc: subprocess.CompletedProcess, text: str) -> None:
      "unknown python-can interface"),
     (("--camera", "zmq:tcp://127.0.0.1:1", "--checkpoint", "x.pt", "--vehicle", "nosuch"),
      "nosuch"),
-    (("--camera", "zmq:tcp://127.0.0.1:1", "--checkpoint", "x.pt", "--lock-reference", "gps"),
-     "invalid choice: 'gps'"),
 ])
 def test_run_rejects_bad_inputs_in_one_line(args, text):
     _one_line_error(_run("run", *args), text)

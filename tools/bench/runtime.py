@@ -6,10 +6,7 @@ feeds ``invehicle run --engage auto`` in another process, over udp_multicast (or
 with a bus recorder (``invehicle record``) as a third process. Each round replays the same
 drive once per configuration, interleaved, so all see the same machine load:
 
-* ``onnx``: ``--engine onnx`` (no torch in the process), phase-locked commands (the default:
-  locked to the camera, each tick aimed at capture + the 99th percentile of the delays);
-* ``onnx-ready``: the same with ``--lock-reference ready``, the lock before 2026-12-25 (each
-  tick aimed 2 ms after the recent predictions' ready times);
+* ``onnx``: ``--engine onnx`` (no torch in the process), phase-locked commands (the default);
 * ``torch``: ``--engine torch``, the torch streaming predictor, phase-locked;
 * ``torch-fixed``: the same with ``--fixed-phase`` (the grid keeps its phase at start: the
   command waits 0-20 ms for its tick, as before the lock);
@@ -74,7 +71,6 @@ from invehicle.runtime.report import read_table
 
 CONFIGS = {  # label: invehicle run options
     "onnx": ("--engine", "onnx"),
-    "onnx-ready": ("--engine", "onnx", "--lock-reference", "ready"),
     "torch": ("--engine", "torch"),
     "torch-fixed": ("--engine", "torch", "--fixed-phase"),
     "recompute": ("--engine", "torch", "--predictor", "recompute"),
