@@ -19,30 +19,22 @@ reason is kept in :attr:`Commander.failure` and :meth:`Commander.alive` turns Fa
 runtime's supervisor stops the run on that (see :mod:`invehicle.runtime.pipeline`).
 
 Phase lock (``phase_lock=True``, what the runtime uses): the grid keeps its fixed period, one
-frame per period, but its phase follows the camera. The model thread reports each prediction
-as it becomes ready, with how long after its frame's capture that was (:meth:`note_ready`).
-Capture times are the camera's own regular beat, so the lock aims each tick at "the frame's
-capture + the delay that 99% of recent predictions met" (``lock_quantile`` of the last
-``delay_window`` delays, 20 s at 20 FPS, plus ``tail_margin_s``, 0.5 ms), and before each
-tick moves the grid by at most ``slew_s`` (0.25 ms) per period towards the phase that gives
-those targets the shortest mean wait. What matters downstream is the command's age, capture to
-bus, at its tail: a tick just after the typical prediction (the mean of ready times) leaves
-the slower percent of predictions a whole period to wait, and those made the p99. With no
-delay reported (or a non-finite one) the lock falls back to the ready times themselves plus
-``margin_s`` (2 ms, room for the model's jitter). A constant error in the delays (a camera
-clock offset) cancels: the target is the ready time minus the delay plus a quantile of the
-delays. Until the safety layer first engages, the lock may move the grid by up to
-``acquire_s`` (a quarter period) per tick instead: those ticks send ENABLE=0, which steers
-nothing, and the lock is acquired from the first few predictions, during the safety layer's
-recover hold, rather than over up to a second of 0.25 ms steps (which put the first frames'
-waits into the p99 of a short run). What the kit sees: SteerCmd every 20 ms; before the first
-engagement a few periods of 15-25 ms, all ENABLE=0; engaged, each period between 19.75 and
-20.25 ms while the lock moves and exactly 20 ms once it holds; nothing else changes (the same
-frames, counters and CRCs; every tick still asks the safety layer with the inputs as of now,
-so the watchdogs keep their meaning and their one-period reaction). Frames come at 20 FPS and
-commands at 50 Hz, so the two frames in each 100 ms meet the 20 ms grid 10 ms apart: one is
-sent at its target, the other 10 ms after, instead of anywhere in 0-20 ms as the grid's phase
-at start happened to give.
+frame per period, but its phase follows the predictions. The model thread reports when each
+prediction became ready (:meth:`note_ready`); before each tick the commander looks at how long
+the recent predictions waited for the tick after them, and moves the grid earlier or later by
+at most ``slew_s`` (0.25 ms) per period until the shortest waits are ``margin_s`` (2 ms,
+room for the model's jitter). Until the safety layer first engages, the lock may move the
+grid by up to ``acquire_s`` (a quarter period) per tick instead: those ticks send ENABLE=0,
+which steers nothing, and the lock is acquired from the first few predictions, during the
+safety layer's recover hold, rather than over up to a second of 0.25 ms steps (which put the
+first frames' waits into the p99 of a short run). What the kit sees: SteerCmd every 20 ms;
+before the first engagement a few periods of 15-25 ms, all ENABLE=0; engaged, each period
+between 19.75 and 20.25 ms while the lock moves and exactly 20 ms once it holds; nothing else changes
+(the same frames, counters and CRCs; every tick still asks the safety layer with the inputs as
+of now, so the watchdogs keep their meaning and their one-period reaction). Frames come at 20
+FPS and commands at 50 Hz, so the two predictions in each 100 ms fall 10 ms apart on the
+20 ms grid: one is sent ``margin_s`` after it is ready, the other ``margin_s`` + 10 ms, instead
+of anywhere in 0-20 ms as the grid's phase at start happened to give.
 """
 
 from __future__ import annotations
@@ -98,9 +90,7 @@ class Commander:
                  on_sent: Callable[[SentCommand], None] | None = None,
                  clock: Callable[[], float] = time.time, keep: int = 3000,
                  phase_lock: bool = False, margin_s: float = 0.002,
-                 slew_s: float = 0.00025, acquire_s: float | None = None,
-                 lock_quantile: float = 0.99, delay_window: int = 400,
-                 tail_margin_s: float = 0.0005) -> None:
+                 slew_s: float = 0.00025, acquire_s: float | None = None) -> None:
         spec = profile.command
         if spec is None or spec.kind != "angle":
             kind = "none" if spec is None else spec.kind
@@ -119,15 +109,8 @@ class Commander:
         self.phase_lock, self.margin_s, self.slew_s = phase_lock, margin_s, slew_s
         self.acquire_s = self.period / 4 if acquire_s is None else acquire_s
         self._engaged_once = False  # the fast acquisition ends for good at the first engage
-        self.lock_quantile, self.tail_margin_s = lock_quantile, tail_margin_s
-        # (ready, captured) per recent prediction, monotonic clock; one tuple per append, so
-        # the commander thread never reads a ready time without its capture time
-        self._ready: deque[tuple[float, float]] = deque(maxlen=20)
-        self._delays: deque[float] = deque(maxlen=delay_window)  # capture -> ready, s
-        self._noted = 0  # predictions noted; the delay quantile is recomputed when it moves
-        self._delay_q: tuple[int, float] = (-1, math.nan)  # (at _noted, quantile + margin)
-        self.phase = {"shifts": 0, "shifted_ms": 0.0, "wait_ms": None, "reference": None,
-                      "target_delay_ms": None}
+        self._ready: deque[float] = deque(maxlen=20)  # monotonic times predictions were ready
+        self.phase = {"shifts": 0, "shifted_ms": 0.0, "wait_ms": None}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._check_encodable(profile, safety.limits.max_angle_deg)
@@ -209,17 +192,10 @@ class Commander:
             if self.phase_lock:
                 deadline += self._phase_shift(deadline, *self._lock_limits())
 
-    def note_ready(self, t_monotonic: float | None = None, delay_s: float | None = None) -> None:
-        """A prediction became ready now (or at ``t_monotonic``, ``time.monotonic`` clock),
-        ``delay_s`` after its frame was captured: what the phase lock aligns the grid with.
-        Safe from any thread."""
-        t = time.monotonic() if t_monotonic is None else t_monotonic
-        captured = math.nan
-        if delay_s is not None and math.isfinite(delay_s):
-            self._delays.append(delay_s)
-            captured = t - delay_s
-        self._ready.append((t, captured))
-        self._noted += 1
+    def note_ready(self, t_monotonic: float | None = None) -> None:
+        """A prediction became ready now (or at ``t_monotonic``, ``time.monotonic`` clock):
+        what the phase lock aligns the grid with. Safe from any thread."""
+        self._ready.append(time.monotonic() if t_monotonic is None else t_monotonic)
 
     def _lock_limits(self) -> tuple[float, float]:
         """(slew, reach) for this tick's :meth:`_phase_shift`: until the safety layer first
@@ -250,22 +226,14 @@ class Commander:
         the model's jitter): a phase that puts the tick just before a jittery prediction
         costs that frame a whole period, so the best phase leaves room for the jitter; at
         least ``margin_s`` is kept after the latest frames of the shorter-waiting cluster.
-        The targets are the frames' capture times plus the delay quantile when the delays are
-        known (:meth:`_targets`).
         """
-        pairs = np.array(list(self._ready), dtype=float).reshape(-1, 2)
-        if len(pairs) < 4:
+        ready = np.fromiter(self._ready, dtype=float)
+        if ready.size < 4:
             return 0.0
-        ready, captured = pairs[:, 0], pairs[:, 1]
-        targets = self._targets(ready, captured)
         period = self.period
         # candidate shifts of the whole grid within the reach, in steps of a quarter slew
         shifts = _CANDIDATES[np.abs(_CANDIDATES) <= reach + 1e-9] * period
-        # each target's wait for the unshifted tick, then for every shift, wrapped into one
-        # period with two compares (np.mod on the whole table cost 50 us of a 50 Hz tick)
-        waits = np.mod(deadline - targets, period)[None, :] + shifts[:, None]
-        waits += period * (waits < 0)
-        waits -= period * (waits >= period)
+        waits = np.mod((deadline + shifts[:, None] - self.margin_s) - ready[None, :], period)
         # of (nearly) equal phases the nearest: the 100 ms pattern has two equal optima, and
         # hunting between them would move the grid for ever
         cost = waits.mean(axis=1) + 0.02 * np.abs(shifts)
@@ -278,25 +246,6 @@ class Commander:
         self.phase["shifts"] += 1
         self.phase["shifted_ms"] += shift * 1e3
         return shift
-
-    def _targets(self, ready: np.ndarray, captured: np.ndarray) -> np.ndarray:
-        """When the recent predictions' ticks should come (monotonic clock): each frame's
-        capture time plus ``lock_quantile`` of the recent capture-to-ready delays (plus
-        ``tail_margin_s``) when every one of them came with its delay; else the ready times
-        plus ``margin_s``. The capture times are the camera's regular beat, so these targets
-        do not jitter with the model, and the tick waits for the slow percent of predictions
-        instead of leaving them a whole period to wait."""
-        if len(self._delays) >= 4 and np.isfinite(captured).all():
-            noted, delay = self._delay_q
-            if noted != self._noted:  # 20 times a second, not at every 50 Hz tick
-                noted = self._noted
-                delay = float(np.quantile(np.fromiter(list(self._delays), dtype=float),
-                                          self.lock_quantile)) + self.tail_margin_s
-                self._delay_q = (noted, delay)
-            self.phase["reference"], self.phase["target_delay_ms"] = "capture", delay * 1e3
-            return captured + delay
-        self.phase["reference"] = "ready"
-        return ready + self.margin_s
 
     def tick(self, lateness: float = 0.0) -> SentCommand | None:
         """One period's work: ask the safety layer, encode, send. Public for tests and for

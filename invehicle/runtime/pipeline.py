@@ -16,11 +16,10 @@ them; docs/runtime.md has the picture. Threads:
 
 Commands stay on the commander's fixed-period grid (no extra send on a fresh prediction):
 the kit, the jitter figure and the watchdog all see one frame per period. The grid is
-phase-locked to the camera (:class:`~invehicle.control.commander.Commander`'s
-``phase_lock``: the model thread reports each prediction's ready time and its delay since the
-frame's capture), so one frame of each pair is sent just after the delay that 99% of
-predictions meet and the other 10 ms later, rather than 0-20 ms after its prediction by the
-phase the grid had at start.
+phase-locked to the predictions (:class:`~invehicle.control.commander.Commander`'s
+``phase_lock``: the model thread reports each prediction's ready time), so the wait between a
+prediction and the command that carries it (``lat_tick_ms``) is about 2 ms for one frame of
+each pair and 12 ms for the other, rather than 0-20 ms by the phase the grid had at start.
 
 The predictor is reset only after a gap longer than ``max_gap_s``: a reset costs
 ``receptive_frames - 1`` frames without a prediction (250 ms for Deep Steering, more than the
@@ -399,8 +398,7 @@ class Runtime:
             self.counts["predictions_not_finite"] += 1
         self.matcher.expect(aligned.t, row)  # before posting: no tick can carry it unseen
         self.board.note_prediction(aligned.t, float(pred.angle_rad))
-        # the phase lock aims the grid at capture + the delay most predictions meet
-        self.commander.note_ready(delay_s=self.clock() - row["t_frame"])
+        self.commander.note_ready()  # the phase lock aligns the grid with this moment
 
     def _feedback(self, aligned: AlignedFrame) -> tuple[float, float, float] | None:
         state = aligned.state
