@@ -233,7 +233,11 @@ class Commander:
         period = self.period
         # candidate shifts of the whole grid within the reach, in steps of a quarter slew
         shifts = _CANDIDATES[np.abs(_CANDIDATES) <= reach + 1e-9] * period
-        waits = np.mod((deadline + shifts[:, None] - self.margin_s) - ready[None, :], period)
+        # each prediction's wait for the unshifted tick, then for every shift, wrapped into
+        # one period with two compares (np.mod on the whole table cost 50 us of a 50 Hz tick)
+        waits = np.mod(deadline - self.margin_s - ready, period)[None, :] + shifts[:, None]
+        waits += period * (waits < 0)
+        waits -= period * (waits >= period)
         # of (nearly) equal phases the nearest: the 100 ms pattern has two equal optima, and
         # hunting between them would move the grid for ever
         cost = waits.mean(axis=1) + 0.02 * np.abs(shifts)
