@@ -241,8 +241,8 @@ class GroundPainter:
         period = look.dash_m + look.gap_m
         first = math.floor((s_cam - 2.0) / period) * period
         starts = np.arange(first, s_cam + 130.0, period)
-        s0 = np.tile(starts, len(lines))
-        d = np.repeat(lines, len(starts))
+        s0 = np.concatenate([starts] * len(lines))  # np.tile's result
+        d = lines.repeat(len(starts))
         s1 = s0 + look.dash_m
         s0 = np.maximum(s0, s_cam + 1.5)  # cut at the near plane instead of dropping
         return s0, np.maximum(s1, s0 + 0.01), d - 0.075, d + 0.075

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera.calib import CameraCalib
+from .clip import clip_near, clip_near_rows
 
 __all__ = ["NEAR_M", "CameraPose", "PinholeCamera"]
 
@@ -57,6 +58,9 @@ class PinholeCamera:
         # on a first axis, and the axes that view (..., 2) points as u and v stacked so
         self._centre = {nd: np.array([self.cx, self.cy]).reshape((2,) + (1,) * nd)
                         for nd in range(1, 5)}
+        # the same in fixed-point units: to_fixed scales by ONE (a power of two) up front
+        self._fx_one, self._fy_one = self.fx * self.ONE, self.fy * self.ONE
+        self._centre_one = {nd: c * self.ONE for nd, c in self._centre.items()}
         self._uv_axes = {nd: (nd,) + tuple(range(nd)) for nd in range(1, 5)}
 
     def pose_of(self, x: float, y: float, yaw: float) -> CameraPose:
@@ -151,7 +155,8 @@ class PinholeCamera:
         rounding are one call each for both, and the rounding writes the int32 points
         directly (through a transposed view); per element these are the same IEEE operations
         in the same order (fx xc, times 1 / max(zc, near/2), plus cx, clamped, times ONE,
-        rounded to even, cast), so the points are the same. Inputs of different shapes
+        rounded to even, cast; the times ONE folded into the constants, which is exact), so
+        the points are the same. Inputs of different shapes
         (broadcasting) or of more dimensions take the two-step path.
         """
         inv = np.maximum(zc, NEAR_M * 0.5)
@@ -160,14 +165,16 @@ class PinholeCamera:
                 or len(shape) not in self._centre):
             return self.fixed_grid(*self.to_pixels(xc, yc, zc), shift_v)
         np.divide(1.0, inv, out=inv)
+        # scaled by ONE from the start: multiplying by a power of two is exact and commutes
+        # with every rounding here (x ONE fx, x inv, + ONE cx, the clamp at ONE _LIMIT), so
+        # these are the values of ((fx xc inv + cx) clamped) x ONE, one operation fewer
         uv = np.empty((2,) + shape)
-        np.multiply(xc, self.fx, out=uv[0])
-        np.multiply(yc, self.fy, out=uv[1])
+        np.multiply(xc, self._fx_one, out=uv[0])
+        np.multiply(yc, self._fy_one, out=uv[1])
         uv *= inv
-        uv += self._centre[len(shape)]
-        np.maximum(uv, -_LIMIT, out=uv)
-        np.minimum(uv, _LIMIT, out=uv)
-        uv *= self.ONE
+        uv += self._centre_one[len(shape)]
+        np.maximum(uv, -_LIMIT * self.ONE, out=uv)
+        np.minimum(uv, _LIMIT * self.ONE, out=uv)
         pts = np.empty(shape + (2,), np.int32)
         np.rint(uv, out=pts.transpose(self._uv_axes[len(shape)]), casting="unsafe")
         if shift_v:
@@ -188,7 +195,7 @@ class PinholeCamera:
         if zc.min() < NEAR_M:
             if zc.max() < NEAR_M:
                 return None
-            xc, yc, zc = _clip_near(xc, yc, np.broadcast_to(zc, xc.shape))
+            xc, yc, zc = clip_near(xc, yc, np.broadcast_to(zc, xc.shape), NEAR_M)
             if len(zc) < 3:
                 return None
         return self.to_fixed(xc, yc, zc)
@@ -215,10 +222,9 @@ class PinholeCamera:
         out: list[np.ndarray] = []
         if front.any():
             out.extend(self._fixed_rows(xc[front], yc[front], zc[front], shift_v))
-        for i in np.nonzero(~front & (zc.max(axis=1) >= NEAR_M))[0]:
-            poly = self._clipped(xc[i], yc[i], zc[i], shift_v)
-            if poly is not None:
-                out.append(poly)
+        cross = np.nonzero(~front & (zc.max(axis=1) >= NEAR_M))[0]
+        out.extend(p for p in self._clipped_rows(xc[cross], yc[cross], zc[cross], shift_v)
+                   if p is not None)
         return out
 
     def ground_polygon_sets(self, pose: CameraPose,
@@ -262,18 +268,18 @@ class PinholeCamera:
                     shift_v: int) -> list[np.ndarray]:
         """A set's polygons when some cross or lie behind the near plane (see
         :meth:`polygons` for the order)."""
-        reach = (zc.max(axis=1) >= NEAR_M).tolist()
-        front_l = front.tolist()
-        kept: list[np.ndarray] = []
-        clipped: list[np.ndarray] = []
-        for i, ok in enumerate(front_l):
-            if ok:
-                kept.append(rows[i])
-            elif reach[i]:
-                poly = self._clipped(xc[i], yc[i], zc[i], shift_v)
-                if poly is not None:
-                    (kept if ordered else clipped).append(poly)
-        return kept + clipped
+        cross = ~front & (zc.max(axis=1) >= NEAR_M)
+        where = np.nonzero(cross)[0]
+        clipped = self._clipped_rows(xc[where], yc[where], zc[where], shift_v)
+        if not ordered:
+            return list(rows[front]) + [p for p in clipped if p is not None]
+        by_row = dict(zip(where.tolist(), clipped, strict=True))
+        out: list[np.ndarray] = []
+        for i in np.nonzero(front | cross)[0].tolist():
+            poly = rows[i] if i not in by_row else by_row[i]
+            if poly is not None:
+                out.append(poly)
+        return out
 
     def _fixed_rows(self, xc, yc, zc, shift_v: int) -> list[np.ndarray]:
         return list(self.to_fixed(xc, yc, zc, shift_v))
@@ -287,40 +293,37 @@ class PinholeCamera:
             pts[..., 1] -= shift_v
         return pts
 
-    def _clipped(self, xc, yc, zc, shift_v: int) -> np.ndarray | None:
-        cx, cy, cz = _clip_near(xc, yc, zc)
-        if len(cz) < 3:
-            return None
-        return self.to_fixed(cx, cy, cz, shift_v)
+    def _clipped_rows(self, xc: np.ndarray, yc: np.ndarray, zc: np.ndarray,
+                      shift_v: int) -> list[np.ndarray | None]:
+        """Every row of (m, k) camera coordinates clipped at the near plane and projected to
+        fixed-point pixels, None where fewer than three vertices remain: the rows are
+        clipped in one call (:func:`clip_near_rows`) and, to_fixed being element-wise, the
+        clipped vertices of all rows projected together give each row's points."""
+        if not len(zc):
+            return []
+        cx, cy, cz, counts = clip_near_rows(xc, yc, zc, NEAR_M)
+        pts = self.to_fixed(cx, cy, cz, shift_v)
+        out: list[np.ndarray | None] = []
+        at = 0
+        for n in counts:
+            out.append(pts[at:at + n] if n >= 3 else None)
+            at += n
+        return out
 
     def _polygons_ordered(self, xc, yc, zc, front, shift_v: int) -> list[np.ndarray]:
         if front.all():
             return self._fixed_rows(xc, yc, zc, shift_v)
         rows = iter(self._fixed_rows(xc[front], yc[front], zc[front], shift_v))
+        cross = ~front & (zc.max(axis=1) >= NEAR_M)
+        where = np.nonzero(cross)[0]
+        clipped = iter(self._clipped_rows(xc[where], yc[where], zc[where], shift_v))
         out: list[np.ndarray] = []
-        for i, ok in enumerate(front.tolist()):
+        for ok, crossing in zip(front.tolist(), cross.tolist(), strict=True):
             if ok:
                 out.append(next(rows))
-            elif zc[i].max() >= NEAR_M:
-                poly = self._clipped(xc[i], yc[i], zc[i], shift_v)
+            elif crossing:
+                poly = next(clipped)
                 if poly is not None:
                     out.append(poly)
         return out
 
-
-def _clip_near(xc: np.ndarray, yc: np.ndarray, zc: np.ndarray):
-    """Sutherland-Hodgman against z = NEAR_M for one small polygon (hand-written: OpenCV has
-    no 3-D clipping, and only the few polygons that cross the near plane come here)."""
-    out_x, out_y, out_z = [], [], []
-    n = len(zc)
-    for i in range(n):
-        j = (i + 1) % n
-        zi, zj = zc[i], zc[j]
-        if zi >= NEAR_M:
-            out_x.append(xc[i]), out_y.append(yc[i]), out_z.append(zi)
-        if (zi >= NEAR_M) != (zj >= NEAR_M):
-            f = (NEAR_M - zi) / (zj - zi)
-            out_x.append(xc[i] + f * (xc[j] - xc[i]))
-            out_y.append(yc[i] + f * (yc[j] - yc[i]))
-            out_z.append(NEAR_M)
-    return np.array(out_x), np.array(out_y), np.array(out_z)

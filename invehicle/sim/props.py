@@ -13,10 +13,11 @@ from collections.abc import Callable
 import cv2
 import numpy as np
 
+from .arrays import geomspace, linspace
 from .lighting import Light, lit, lit_many
 from .project import NEAR_M, CameraPose, PinholeCamera
 from .scene import Scene
-from .solid import draw_solid, face_normals
+from .solid import draw_solids, face_normals
 
 __all__ = ["PropPainter", "Drawable"]
 
@@ -37,6 +38,7 @@ _ARM = np.array([-0.9, 0.0, 0.9])  # cross-arm: where the three wires hang, acro
 _WIRE_T = np.linspace(0.0, 1.0, 7)  # points along a wire
 _WIRE_SAG = 0.9 * 4.0 * _WIRE_T * (1.0 - _WIRE_T)  # its sag (m) at those points
 _POST_Z = np.array([0.0, 0.6])  # a guard-rail post's foot and top
+_CULL_PX = 4.0  # margin (px) around a prop's drawn bounds before it counts as out of view
 
 
 class PropPainter:
@@ -45,8 +47,9 @@ class PropPainter:
     def __init__(self, cam: PinholeCamera, scene: Scene) -> None:
         self.cam, self.scene = cam, scene
         self._house_geometry: tuple | None = None  # built on first use (static per scene)
-        self._house_normals: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._house_normals: dict[int, tuple] = {}  # faces, colours, normals per house
         self._tree_table: _TreeTable | None = None  # built on first use (static per scene)
+        self._pole_table: _PoleTable | None = None  # likewise
 
     def collect(self, pose: CameraPose, s_cam: float, light: Light,
                 haze_m: float) -> list[Drawable]:
@@ -119,6 +122,14 @@ class PropPainter:
             table = self._tree_table = _TreeTable(self.scene)
         conifer, r = table.conifer[idx], table.crown_r[idx]
         u, v, _ = self._stand(right, ahead, table.heights[idx])
+        scale = self.cam.fx / depth
+        shown = self._trees_shown(u, v, r * scale, conifer, scale)
+        if shown is not None:  # trees wholly outside the image draw nothing: left out
+            idx, depth, conifer, r, u, v, scale = (a[shown] for a in (idx, depth, conifer, r,
+                                                                      u, v, scale))
+            n = len(idx)
+            if not n:
+                return
         lo = light.ambient * 0.7 + light.sun * 0.25
         hi = light.ambient * 0.9 + light.sun * 0.75
         haze = 1.0 - np.exp(-depth / haze_m)
@@ -129,11 +140,28 @@ class PropPainter:
         level = np.repeat(np.array([lo, hi, lo]), n)
         colours = lit_many(base, level, light, np.concatenate([haze, haze, haze]))
         sun_side = -1.0 if math.sin(light.sun_az - pose.yaw) > 0 else 1.0
-        scale = self.cam.fx / depth
         shapes = _tree_shapes(u, v, r * scale, conifer, scale, sun_side)
-        for k, (depth_k, shape) in enumerate(zip(depth.tolist(), shapes, strict=True)):
-            out.append((depth_k, _tree_draw(shape, colours[k], colours[n + k],
-                                            colours[2 * n + k])))
+        out.extend(zip(depth.tolist(), map(_tree_draw, shapes, colours[:n], colours[n:2 * n],
+                                           colours[2 * n:]), strict=True))
+
+    def _trees_shown(self, u: np.ndarray, v: np.ndarray, rp: np.ndarray, conifer: np.ndarray,
+                     scale: np.ndarray) -> np.ndarray | None:
+        """Which trees can touch the image (None: all of them), from the bounds of what
+        :func:`_tree_draw` draws: the trunk (foot u0 +- w/2, rows v0..v1), the crown disc
+        and its clumps (all within rp of the crown centre u0, v2: every clump's offset plus
+        radius is at most one crown radius) or the conifer's triangles (tip u2, v2, base
+        u0 +- rp at v1). A tree whose bounds, widened by _CULL_PX for the anti-aliased
+        edges and the fixed-point rounding, miss the image draws no pixel, so leaving it
+        out changes nothing; the others are computed exactly as before (row by row)."""
+        cam = self.cam
+        w = np.maximum(0.5, 0.35 * scale * np.where(conifer, 1.6, 1.0))  # as _tree_shapes
+        reach = np.maximum(rp, w / 2)
+        u0, v0, v1, u2, v2 = u[:, 0], v[:, 0], v[:, 1], u[:, 2], v[:, 2]
+        m = _CULL_PX
+        shown = ((np.maximum(u0 + reach, u2) > -m) & (np.minimum(u0 - reach, u2) < cam.width + m)
+                 & (np.maximum(np.maximum(v0, v1), v2 + rp) > -m)
+                 & (np.minimum(np.minimum(v1, v2 - rp), v0) < cam.height + m))
+        return None if shown.all() else shown
 
     def _bushes(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
         found = self._feet_in_view(pose, "bushes", s_cam, far=120.0)
@@ -151,10 +179,8 @@ class PropPainter:
         # every bush's fixed-point centre and axes at once (as _pt/int one by one would give)
         cu, cv = np.rint(u * _ONE).astype(int).tolist(), np.rint(v * _ONE).astype(int).tolist()
         a0, a1 = (rad * _ONE).astype(int).tolist(), (rad * 0.6 * _ONE).astype(int).tolist()
-        for k, depth_k in enumerate(depth.tolist()):
-            def draw(img, centre=(cu[k], cv[k]), axes=(a0[k], a1[k]), colour=colours[k]) -> None:
-                cv2.ellipse(img, centre, axes, 0.0, 0.0, 360.0, colour, -1, cv2.LINE_AA, _S)
-            out.append((depth_k, draw))
+        centres, axes = zip(cu, cv, strict=True), zip(a0, a1, strict=True)
+        out.extend(zip(depth.tolist(), map(_bush_draw, centres, axes, colours), strict=True))
 
     # --- poles and wires -------------------------------------------------------------------
     def _poles(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
@@ -163,24 +189,16 @@ class PropPainter:
         if found is None:
             return
         p, idx, depth, right, ahead = found
-        cam, road, n = self.cam, self.scene.geometry, len(idx)
-        height = p["height"][idx]
+        cam, n = self.cam, len(idx)
+        table = self._pole_table
+        if table is None:
+            table = self._pole_table = _PoleTable(self.scene)
         foot_top = np.zeros((n, 2))
-        foot_top[:, 1] = height
+        foot_top[:, 1] = p["height"][idx]
         u, v, _ = self._stand(right, ahead, foot_top)
-        nxt = np.minimum(idx + 1, len(p) - 1)
-        # the cross-arm ends of this pole and the next, in one to_world call (element-wise)
-        both = np.concatenate([idx, nxt])
-        ex, ey = road.to_world(np.broadcast_to(p["s"][both][:, None], (2 * n, 3)),
-                               p["d"][both][:, None] + _ARM)
-        ax, ay, bx, by = ex[:n], ey[:n], ex[n:], ey[n:]
-        wired = (nxt > idx) & (np.abs(p["d"][nxt] - p["d"][idx]) < 2.5) & (
-            p["s"][nxt] - p["s"][idx] < 80.0)
-        tt = _WIRE_T
-        wx = ax[:, :, None] + (bx - ax)[:, :, None] * tt
-        wy = ay[:, :, None] + (by - ay)[:, :, None] * tt
-        wz = (height - 0.5)[:, None, None] - _WIRE_SAG + np.zeros((n, 3, 1))
-        wxc, wyc, wzc = cam.to_camera(pose, wx, wy, wz)
+        wired = table.wired[idx]
+        wxc, wyc, wzc = cam.to_camera(pose, table.wire_x[idx], table.wire_y[idx],
+                                      table.wire_z[idx])
         wpix = cam.to_fixed(wxc, wyc, wzc)
         wok = wzc > NEAR_M * 3
         haze = 1.0 - np.exp(-depth / haze_m)
@@ -239,43 +257,84 @@ class PropPainter:
 
     # --- houses ----------------------------------------------------------------------------
     def _houses(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+        """Houses in view: their vertices, the facing test of their faces and the front
+        windows of those nearer than 90 m are projected or computed for all of them in one
+        step each (element-wise, and each face's sum over its three products as house by
+        house), then one draw call per house."""
         found = self._in_view(pose, "houses", s_cam, near=-25.0)
         if found is None:
             return
-        hs, idx, depth = found
+        _, idx, depth = found
         if self._house_geometry is None:
             self._house_geometry = _house_geometry(self.scene)
         verts, windows, sides = self._house_geometry
-        normals = self._house_normals
+        cam, n = self.cam, len(idx)
         flat = verts[idx].reshape(-1, 3)  # every house in view projected in one step
-        xc, yc, zc = self.cam.to_camera(pose, flat[:, 0], flat[:, 1], flat[:, 2])
-        pix = self.cam.to_fixed(xc, yc, zc)
-        pix, front = pix.reshape(len(idx), 10, 2), (zc >= NEAR_M).reshape(len(idx), 10)
-        for k, (i, z) in enumerate(zip(idx, depth, strict=True)):
-            i = int(i)
+        xc, yc, zc = cam.to_camera(pose, flat[:, 0], flat[:, 1], flat[:, 2])
+        pix = cam.to_fixed(xc, yc, zc)
+        pix, front = pix.reshape(n, 10, 2), (zc >= NEAR_M).reshape(n, 10)
+        idx_l, depth_l = idx.tolist(), depth.tolist()
+        looks = [self._house_look(i, verts, sides) for i in idx_l]
+        p0 = np.stack([look[2][0] for look in looks])
+        normal = np.stack([look[2][1] for look in looks])
+        facing = (((p0 - np.array([pose.x, pose.y, cam.h])) * normal).sum(axis=2) < 0.0).tolist()
+        glass = self._windows(pose, [windows[i] if z < 90.0 else None  # a few pixels beyond
+                                     for i, z in zip(idx_l, depth_l, strict=True)])
+        for k, (i, z) in enumerate(zip(idx_l, depth_l, strict=True)):
+            faces, colours, normals = looks[k]
+            out.append((z + 4.0, self._house_fn(
+                pose, verts[i], (pix[k], front[k]), faces, colours, glass[k],
+                1.0 - math.exp(-z / haze_m), light, normals, facing[k])))
+
+    def _house_look(self, i: int, verts: np.ndarray, sides: np.ndarray):
+        """House ``i``'s faces, face colours and face normals: houses do not move, so these
+        are kept once made."""
+        look = self._house_normals.get(i)
+        if look is None:
+            hs = self.scene.houses
             wall = _HOUSE_WALLS[int(hs["colour"][i] * len(_HOUSE_WALLS)) % len(_HOUSE_WALLS)]
             roof = _ROOFS[int(hs["roof"][i] * len(_ROOFS)) % len(_ROOFS)]
-            glass = windows[i] if z < 90.0 else None  # windows are a few pixels beyond
             faces = _HOUSE_FACES[sides[i] > 0]
-            if i not in normals:  # houses do not move: their faces' normals are kept
-                normals[i] = face_normals(verts[i], faces)
-            out.append((float(z) + 4.0, self._house_fn(
-                pose, verts[i], (pix[k], front[k]), faces, wall, roof,
-                glass, 1.0 - math.exp(-float(z) / haze_m), light, normals[i])))
+            colours = {"front": wall, "back": wall, "end0": wall, "end1": wall,
+                       "roof_f": roof, "roof_b": roof}
+            look = self._house_normals[i] = (faces, colours, face_normals(verts[i], faces))
+        return look
 
-    def _house_fn(self, pose, verts, projected, faces, wall, roof, windows, haze: float,
-                  light: Light, normals):
-        colours = {"front": wall, "back": wall, "end0": wall, "end1": wall,
-                   "roof_f": roof, "roof_b": roof}
+    def _windows(self, pose, windows: list[np.ndarray | None]) -> list:
+        """Per house, its windows (n, 4, 3) as :meth:`PinholeCamera.polygons` would give
+        them, projected for all houses together where every corner is in front of the near
+        plane (the common case: the polygons in their order); the world corners where some
+        are not (drawn through ``polygons`` itself then); None for no windows."""
+        have = [w for w in windows if w is not None]
+        if not have:
+            return windows
+        cam = self.cam
+        allw = np.concatenate(have)
+        xc, yc, zc = cam.to_camera(pose, allw[..., 0], allw[..., 1], allw[..., 2])
+        pix = cam.to_fixed(xc, yc, zc)
+        ok = (zc.min(axis=1) >= NEAR_M).tolist()
+        out: list = []
+        at = 0
+        for w in windows:
+            if w is None:
+                out.append(None)
+                continue
+            m = len(w)
+            out.append(list(pix[at:at + m]) if all(ok[at:at + m]) else w)
+            at += m
+        return out
 
+    def _house_fn(self, pose, verts, projected, faces, colours, windows, haze: float,
+                  light: Light, normals, facing: list[bool]):
         def draw(img: np.ndarray) -> None:
             # walls are listed before the roof, so the roof is drawn over them
-            shown = draw_solid(img, self.cam, pose, verts, faces, colours, light, haze,
-                               projected=projected, normals=normals)
+            shown = draw_solids(img, self.cam, pose, [(verts, faces, colours)], light, haze,
+                                projected=projected, normals=[normals], facing=[facing])[0]
             if windows is not None and "front" in shown:
                 glass = lit((70, 60, 50), light.ambient * 1.2, light, haze)
-                for poly in self.cam.polygons(pose, windows[..., 0], windows[..., 1],
-                                              windows[..., 2]):
+                polys = windows if type(windows) is list else self.cam.polygons(
+                    pose, windows[..., 0], windows[..., 1], windows[..., 2])
+                for poly in polys:
                     cv2.fillConvexPoly(img, poly, glass, cv2.LINE_AA, _S)
         return draw
 
@@ -290,7 +349,7 @@ class PropPainter:
             d = (lay.right_edge - lay.shoulder_m - 0.4) if side < 0 else (
                 lay.left_edge + lay.shoulder_m + 0.4)
             mid = min(b, a + 20.0)
-            ss = np.concatenate([np.linspace(a, mid, 8), _geomspace(mid + 1.0, b + 1.0, 16) - 1.0])
+            ss = np.concatenate([linspace(a, mid, 8), geomspace(mid + 1.0, b + 1.0, 16) - 1.0])
             x, y = self.scene.geometry.to_world(ss, np.full_like(ss, d))
             level = light.ambient + light.sun * 0.4
             colour = lit((175, 180, 182), level, light, 1.0 - math.exp(-60.0 / haze_m))
@@ -329,8 +388,8 @@ class PropPainter:
         u, v = cam.to_pixels(right[:, None][ok], yc[ok], zc[ok])
         pts = cam.fixed_grid(u, v)
         width = np.maximum(1, (0.12 * cam.fx / zc[ok, 0]).astype(int))
-        for w in np.unique(width):
-            cv2.polylines(img, list(pts[width == w]), False, colour, int(w), cv2.LINE_8, _S)
+        for w in sorted(set(width.tolist())):  # np.unique's values, without its overhead
+            cv2.polylines(img, list(pts[width == w]), False, colour, w, cv2.LINE_8, _S)
 
 
 class _TreeTable:
@@ -349,16 +408,6 @@ class _TreeTable:
         self.heights[self.conifer, 2] *= 1.55  # a conifer's tip
         self.green = _LEAF + t["shade"][:, None] * _LEAF_SHADE
         self.green[self.conifer] *= _NEEDLE  # conifers are darker and bluer
-
-
-def _geomspace(start: float, stop: float, num: int) -> np.ndarray:
-    """``np.geomspace(start, stop, num)`` for positive floats, without its argument handling
-    (which costs four times the arithmetic): the powers of ten of the evenly spaced
-    logarithms, the ends set to ``start`` and ``stop`` exactly, as np.geomspace does; the
-    same numbers (checked against it on 200,000 random intervals)."""
-    out = np.power(10.0, np.linspace(np.log10(start), np.log10(stop), num))
-    out[0], out[-1] = start, stop
-    return out
 
 
 # counter-clockwise from outside for a house left of the road (d > 0); mirrored on the right.
@@ -394,6 +443,34 @@ def _house_geometry(scene: Scene) -> tuple[np.ndarray, list[np.ndarray], np.ndar
         wz = np.broadcast_to(np.array([0.0, 0.0, 1.1, 1.1]) + hgt[i] * 0.35, ws.shape)
         windows.append(np.stack([wx, wy, wz], -1))
     return verts, windows, side
+
+
+class _PoleTable:
+    """The wires of every pole: the points (poles, 3 wires, 7) of the three wires from its
+    cross-arm to the next pole's, and whether it is wired to it. Poles do not move, so this
+    is built once per scene, with the per-frame code's element-wise arithmetic on all poles
+    at once (the cross-arm ends through ``to_world``, the straight line between them, the
+    sag); a frame takes the rows of the poles it sees, the same numbers."""
+
+    def __init__(self, scene: Scene) -> None:
+        p, road = scene.poles, scene.geometry
+        idx = np.arange(len(p))
+        nxt = np.minimum(idx + 1, len(p) - 1)
+        ax, ay = road.to_world(np.broadcast_to(p["s"][:, None], (len(p), 3)),
+                               p["d"][:, None] + _ARM)
+        bx, by = ax[nxt], ay[nxt]
+        self.wired = (nxt > idx) & (np.abs(p["d"][nxt] - p["d"][idx]) < 2.5) & (
+            p["s"][nxt] - p["s"][idx] < 80.0)
+        self.wire_x = ax[:, :, None] + (bx - ax)[:, :, None] * _WIRE_T
+        self.wire_y = ay[:, :, None] + (by - ay)[:, :, None] * _WIRE_T
+        self.wire_z = (p["height"] - 0.5)[:, None, None] - _WIRE_SAG + np.zeros((len(p), 3, 1))
+
+
+def _bush_draw(centre: tuple[int, int], axes: tuple[int, int], colour):
+    """Draw call for one bush: a filled ellipse, fixed-point centre and axes."""
+    def draw(img: np.ndarray) -> None:
+        cv2.ellipse(img, centre, axes, 0.0, 0.0, 360.0, colour, -1, cv2.LINE_AA, _S)
+    return draw
 
 
 def _pole_draw(rect: list[int], arm_w: int, arm_px, wires, colour, wire_c):
@@ -470,25 +547,33 @@ def _discs(u0: np.ndarray, v2: np.ndarray, rp: np.ndarray, sun_side: float) -> n
 
 
 def _tree_draw(shape: tuple, dark, bright, trunk):
-    """Draw call for one tree of :func:`_tree_shapes`."""
+    """Draw call for one tree of :func:`_tree_shapes` (what is fixed per tree, such as the
+    line type and how many clumps it shows, is decided here, once, not in the call)."""
     rp, foot, top, tri, half, disc = shape
     line = cv2.LINE_AA if rp > 6.0 else cv2.LINE_8
+    if disc is None:  # a conifer
+        shaded = rp > 2.0
+
+        def draw_conifer(img: np.ndarray) -> None:
+            cv2.rectangle(img, foot, top, trunk, -1, cv2.LINE_8, _S)
+            cv2.fillConvexPoly(img, tri, dark, line, _S)
+            if shaded:
+                cv2.fillConvexPoly(img, half, bright, line, _S)
+        return draw_conifer
+    clumps = [((disc[at], disc[at + 1]), disc[at + 2], bright if lit_ else dark)
+              for at, lit_ in _CLUMP_SLOTS[: 0 if rp <= 2.0 else 5 if rp > 8.0 else 2]]
+    centre, radius = (disc[0], disc[1]), disc[2]
 
     def draw(img: np.ndarray) -> None:
         cv2.rectangle(img, foot, top, trunk, -1, cv2.LINE_8, _S)
-        if disc is None:  # a conifer
-            cv2.fillConvexPoly(img, tri, dark, line, _S)
-            if rp > 2.0:
-                cv2.fillConvexPoly(img, half, bright, line, _S)
-            return
-        cv2.circle(img, (disc[0], disc[1]), disc[2], dark, -1, line, _S)
-        if rp <= 2.0:
-            return
-        for j, (_, _, _, colour) in enumerate(_CLUMPS[: 5 if rp > 8.0 else 2]):
-            at = 3 + 3 * j
-            cv2.circle(img, (disc[at], disc[at + 1]), disc[at + 2],
-                       bright if colour else dark, -1, line, _S)
+        cv2.circle(img, centre, radius, dark, -1, line, _S)
+        for at, r, colour in clumps:
+            cv2.circle(img, at, r, colour, -1, line, _S)
     return draw
+
+
+# per clump: where its circle starts in a _discs row, and whether it is lit
+_CLUMP_SLOTS = [(3 + 3 * j, c[3]) for j, c in enumerate(_CLUMPS)]
 
 
 def _rounded(columns: list[np.ndarray], dtype=int) -> np.ndarray:

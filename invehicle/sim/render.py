@@ -65,7 +65,7 @@ class Renderer:
         self._noise_pos = np.clip(dark, 0, 255).astype(np.uint8)
         self._noise_neg = np.clip(-dark, 0, 255).astype(np.uint8)
         self._sprites: dict[int, np.ndarray] = {}
-        self._noise_bounds = np.array([len(self._lens), 16, 16])  # lens variant, row, column
+        self._noise_bounds = (len(self._lens), 16, 16)  # lens variant, row, column
         self._light: Light | None = None  # the light of the last frame (see _same_light)
 
     _LENS_ONE = 200.0  # lens-image value of a factor 1.0 (headroom for noise above it)
@@ -186,8 +186,11 @@ class Renderer:
         """Exposure gain, vignetting and sensor noise; the noise pattern is seeded by the
         frame index (frames stay a pure function of their state)."""
         rng = np.random.default_rng([self.scene.seed, 43, index])
-        # the bounds as a ready array: the same draws as the tuple, without its conversion
-        k, oy, ox = rng.integers(0, self._noise_bounds).tolist()
+        # lens variant, row and column: three scalar draws are the draws of one call with
+        # the bounds as an array (each element is one bounded draw from the same stream, in
+        # order), without the broadcasting
+        k, oy, ox = int(rng.integers(self._noise_bounds[0])), int(rng.integers(16)), int(
+            rng.integers(16))
         h, w = img.shape[:2]
         cv2.multiply(img, self._lens[k][oy:oy + h, ox:ox + w], dst=img,
                      scale=gain / self._LENS_ONE)

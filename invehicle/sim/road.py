@@ -123,12 +123,13 @@ class Road:
         i1 = min(len(self.s), int(s_hint / SAMPLE_M) + 240)
         dx = self.x[i0:i1] - x
         dy = self.y[i0:i1] - y
-        i = i0 + int(np.argmin(dx * dx + dy * dy))
+        i = i0 + int((dx * dx + dy * dy).argmin())
         h = self.heading[i]
         ex, ey = x - self.x[i], y - self.y[i]
         along = ex * math.cos(h) + ey * math.sin(h)
         d = -ex * math.sin(h) + ey * math.cos(h)
-        return float(np.clip(self.s[i] + along, 0.0, self.s[-1])), float(d)
+        # np.clip's answer (max, then min, the first kept on ties), without its overhead
+        return float(min(max(self.s[i] + along, 0.0), self.s[-1])), float(d)
 
 
 def generate_road(rng: np.random.Generator, length_m: float, layout: RoadLayout,

@@ -10,6 +10,7 @@ not model that occlusion). Appearance (asphalt tone, marking wear, grass colour)
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -36,6 +37,9 @@ class Props:
     """One kind of prop: columns of equal length, sorted by ``s``."""
 
     cols: dict[str, np.ndarray]
+    # ``s`` as a Python list, for window(); made on first use (with the array it was made of)
+    _s_list: tuple[np.ndarray, list[float]] | None = field(default=None, init=False,
+                                                          repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.cols["s"])
@@ -44,8 +48,16 @@ class Props:
         return self.cols[name]
 
     def window(self, s0: float, s1: float) -> slice:
-        s = self.cols["s"]  # the method, not np.searchsorted: no wrapper, same answer
-        return slice(int(s.searchsorted(s0)), int(s.searchsorted(s1)))
+        """The rows with ``s0 <= s < s1``: ``searchsorted`` (left) of both ends, done by
+        ``bisect`` on the column as a list (the same answer for a sorted column without
+        NaN; the renderer asks a dozen times per frame, and numpy's call costs a few times
+        more than the search)."""
+        s = self.cols["s"]
+        kept = self._s_list
+        if kept is None or kept[0] is not s:
+            kept = self._s_list = (s, s.tolist())
+        values = kept[1]
+        return slice(bisect_left(values, s0), bisect_left(values, s1))
 
     @staticmethod
     def build(rows: dict[str, list], road: Road) -> Props:

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from .arrays import linspace
 from .ground import LIT
 from .lighting import Light
 from .project import CameraPose, PinholeCamera
@@ -27,6 +28,7 @@ _CIRCLE = np.linspace(0.0, 2.0 * math.pi, 12, endpoint=False)
 _FWD_SIGNS = np.array([1.0, -1.0, -1.0, 1.0])  # a car's footprint corners, forward and left
 _LEFT_SIGNS = np.array([1.0, 1.0, -1.0, -1.0])
 _NEXT = np.array([1, 2, 3, 0])  # a footprint's next corner
+_TREE_CHUNK = 64  # tree shadows are built under a new light by chunks of this many trees
 
 
 class ShadowCaster:
@@ -82,6 +84,7 @@ class ShadowCaster:
         win = self.scene.trees.window(s_cam - 20.0, s_cam + 75.0)
         if win.start == win.stop:
             return
+        static.ensure_trees(win.start, win.stop)
         keep = np.nonzero(static.tree_near[win])[0]
         if not len(keep):
             return
@@ -141,7 +144,7 @@ class ShadowCaster:
             s0, s1 = max(tunnel.s0, s_cam + 1.0), tunnel.s1
             if s1 <= s0:
                 continue
-            ss = np.linspace(s0, s1, max(2, int((s1 - s0) / 10.0) + 1))
+            ss = linspace(s0, s1, max(2, int((s1 - s0) / 10.0) + 1))
             right = scene.outer_right - 3.0
             left = scene.outer_left + 3.0
             xr, yr = scene.geometry.to_world(ss, np.full_like(ss, right))
@@ -162,42 +165,57 @@ class _StaticShadows:
         self.light = light
         reach = min(1.0 / math.tan(light.sun_elev), _MAX_REACH_M / 6.0)
         ax, ay = -math.cos(light.sun_az), -math.sin(light.sun_az)
-        self._build_trees(scene, light, reach, ax, ay)
+        self._tree_args = (scene, light, reach, ax, ay)
+        n = len(scene.trees)
+        self.tree_near = np.empty(n, bool)
+        self.blob_x, self.blob_y = np.empty((3, n, _CIRCLE.size)), np.empty((3, n, _CIRCLE.size))
+        self.trunk_x, self.trunk_y = np.empty((n, 4)), np.empty((n, 4))
+        self._tree_chunks = np.zeros((n + _TREE_CHUNK - 1) // _TREE_CHUNK, bool)
         self._build_poles(scene, reach, ax, ay)
         self._build_houses(scene, reach, ax, ay)
 
-    def _build_trees(self, scene: Scene, light: Light, reach: float, ax: float,
+    def ensure_trees(self, a: int, b: int) -> None:
+        """Build the shadows of trees ``a..b`` if not yet done under this light. A scene has
+        hundreds to thousands of trees and a frame sees a few dozen: building them by chunks
+        of :data:`_TREE_CHUNK` as they come into view keeps a light change from costing the
+        whole scene's trees in one frame (the chunk's rows are the very numbers a build of
+        all trees gives: the arithmetic is element-wise per tree)."""
+        for c in range(a // _TREE_CHUNK, (b + _TREE_CHUNK - 1) // _TREE_CHUNK):
+            if not self._tree_chunks[c]:
+                self._build_trees(slice(c * _TREE_CHUNK, (c + 1) * _TREE_CHUNK),
+                                  *self._tree_args)
+                self._tree_chunks[c] = True
+
+    def _build_trees(self, rows: slice, scene: Scene, light: Light, reach: float, ax: float,
                      ay: float) -> None:
         t = scene.trees
         stretch = min(1.0 / max(math.sin(light.sun_elev), 0.1), 4.0)
-        r, z = t["crown_r"], t["crown_z"]
+        r, z = t["crown_r"][rows], t["crown_z"][rows]
         shift = np.minimum(z * reach, _MAX_REACH_M)
         # only shadows that can reach the road or its verges are worth drawing
-        h = scene.geometry.sample(t["s"])[2]
+        h = scene.geometry.sample(t["s"][rows])[2]
         across = shift * (-np.sin(h) * ax + np.cos(h) * ay)  # towards +d
-        d_shadow = t["d"] + across
-        self.tree_near = (d_shadow - r * stretch < scene.outer_left + 4.0) & (
+        d_shadow = t["d"][rows] + across
+        self.tree_near[rows] = (d_shadow - r * stretch < scene.outer_left + 4.0) & (
             d_shadow + r * stretch > scene.outer_right - 4.0)
         r, shift = r[:, None], shift[:, None]
-        fx, fy = t["x"][:, None], t["y"][:, None]
+        fx, fy = t["x"][rows][:, None], t["y"][rows][:, None]
         cx, cy = fx + ax * shift, fy + ay * shift
         # a crown's shadow is three overlapping blobs (seeded by the tree's shade value)
-        jitter = t["shade"][:, None]
-        xs, ys = [], []
+        jitter = t["shade"][rows][:, None]
         for k, (da, db, scale) in enumerate(((0.0, 0.0, 1.0), (0.45, 0.35, 0.7),
                                               (-0.4, -0.4, 0.65))):
             sa = da * r * stretch * (0.5 + jitter)
             sb = db * r * (1.5 - jitter) * (1 if k % 2 else -1)
             a = np.cos(_CIRCLE)[None, :] * r * stretch * scale + sa  # along the sun direction
             b = np.sin(_CIRCLE)[None, :] * r * scale + sb
-            xs.append(cx + a * ax - b * ay)
-            ys.append(cy + a * ay + b * ax)
-        self.blob_x, self.blob_y = np.stack(xs), np.stack(ys)  # (blob, tree, vertex)
+            self.blob_x[k, rows] = cx + a * ax - b * ay  # (blob, tree, vertex)
+            self.blob_y[k, rows] = cy + a * ay + b * ax
         w = 0.15  # the trunk's thin shadow from its foot to the crown's
-        self.trunk_x = np.concatenate([fx - ay * w, cx - ay * w, cx + ay * w, fx + ay * w],
-                                      axis=1)
-        self.trunk_y = np.concatenate([fy + ax * w, cy + ax * w, cy - ax * w, fy - ax * w],
-                                      axis=1)
+        self.trunk_x[rows] = np.concatenate([fx - ay * w, cx - ay * w, cx + ay * w,
+                                             fx + ay * w], axis=1)
+        self.trunk_y[rows] = np.concatenate([fy + ax * w, cy + ax * w, cy - ax * w,
+                                             fy - ax * w], axis=1)
 
     def _build_poles(self, scene: Scene, reach: float, ax: float, ay: float) -> None:
         p = scene.poles

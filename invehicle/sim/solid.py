@@ -16,7 +16,7 @@ from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
 __all__ = ["box_vertices", "box_stack", "BOX_FACES", "face_level", "face_normals", "draw_solid",
-           "draw_solids", "batch_facing", "local_to_world"]
+           "draw_solids", "batch_facing", "stacked_facing", "local_to_world"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
 # every face is listed counter-clockwise as seen from outside
@@ -223,8 +223,14 @@ def _batch_facing(solids, eye: np.ndarray) -> tuple[list[tuple[np.ndarray, np.nd
     """:func:`face_normals` and the facing test of solids of one shape, stacked: the same
     element-wise arithmetic as solid by solid (each sum is still over one face's three
     products, in order), in one set of array operations instead of one per solid."""
-    table = _table(solids[0][1])
-    verts = np.stack([v for v, _, _ in solids])  # (solids, vertices, 3)
+    return stacked_facing(np.stack([v for v, _, _ in solids]), solids[0][1], eye)
+
+
+def stacked_facing(verts: np.ndarray, faces: dict[str, tuple[int, ...]], eye: np.ndarray,
+                   ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[list[bool]]]:
+    """:func:`batch_facing` of solids whose vertices are already one (solids, vertices, 3)
+    array, all with ``faces`` (a caller that built them together need not stack them)."""
+    table = _table(faces)
     p0 = verts[:, table.first[:, 0]]
     a = verts[:, table.first[:, 1]] - p0
     b = verts[:, table.first[:, 2]] - p0
@@ -234,4 +240,4 @@ def _batch_facing(solids, eye: np.ndarray) -> tuple[list[tuple[np.ndarray, np.nd
     n[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     n /= np.maximum(np.sqrt((n * n).sum(axis=2)), 1e-9)[..., None]
     facing = (((p0 - eye) * n).sum(axis=2) < 0.0).tolist()
-    return [(p0[k], n[k]) for k in range(len(solids))], facing
+    return list(zip(p0, n, strict=True)), facing

@@ -24,6 +24,16 @@ __all__ = ["StructurePainter"]
 
 _S = PinholeCamera.SHIFT
 _REACH_M = 320.0
+_RAMPS: dict[int, np.ndarray] = {}  # station spacing along a tunnel, per station count
+
+
+def _ramp(n: int) -> np.ndarray:
+    """``np.linspace(0, 1, n) ** 1.6``, kept per ``n`` (2..40): stations closer together
+    near the camera. Read only."""
+    ramp = _RAMPS.get(n)
+    if ramp is None:
+        ramp = _RAMPS[n] = np.linspace(0.0, 1.0, n) ** 1.6
+    return ramp
 
 
 class StructurePainter:
@@ -56,7 +66,7 @@ class StructurePainter:
         a = max(tunnel.s0, s_cam + 1.0)
         b = min(tunnel.s1, s_cam + _REACH_M)
         n = max(2, min(40, int((b - a) / 6.0) + 2))
-        ss = a + (b - a) * (np.linspace(0.0, 1.0, n) ** 1.6)
+        ss = a + (b - a) * _ramp(n)
         h = tunnel.height_m
         wr, wl = self.wall_r, self.wall_l
         # cross-section from the right floor edge over the ceiling to the left floor edge

@@ -17,7 +17,7 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 from .props import Drawable
-from .solid import BOX_FACES, batch_facing, box_stack, box_vertices, draw_solids, local_to_world
+from .solid import BOX_FACES, draw_solids, stacked_facing
 from .traffic import CarView
 
 __all__ = ["VehiclePainter", "Glow"]
@@ -58,34 +58,28 @@ class VehiclePainter:
             seen.append((car, z))
         if not seen:
             return out
-        # every box of every car in view, and their lamp quads, projected and tested for
-        # facing in one step: each vertex's and each face's arithmetic is the one a car by
-        # car (or part by part) projection does, so the same pixels
-        parts = []
-        for car, z in seen:
-            hl, hw = car.length / 2, car.width / 2
-            # level of detail: beyond 70 m (a car is then < 25 px wide at 640x480) one box
-            solids = (self._solids(car, hl, hw, car.height) if z < 70.0
-                      else self._far_solid(car, hl, hw))
-            parts.append((solids, self._lamp_quads(pose, car, hl, hw)))
+        # every box of every car in view, and their lamp quads, built, projected and tested
+        # for facing in one step: each vertex's and each face's arithmetic is the one a car
+        # by car (or part by part) construction and projection does, so the same pixels
         cam = self.cam
-        allv = np.concatenate([a for solids, quads in parts
-                               for a in [v for v, _ in solids] + [quads.reshape(12, 3)]])
+        allv, looks, n_boxes = _car_points(pose, seen)
         xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
         pix = cam.to_fixed(xc, yc, zc)
         front = zc >= NEAR_M
-        boxes = [(v, BOX_FACES, c) for solids, _ in parts for v, c in solids]
-        normals, facing = batch_facing(boxes, np.array([pose.x, pose.y, cam.h]))
-        at, box = 0, 0
-        for (car, z), (solids, quads) in zip(seen, parts, strict=True):
-            nv, nb = 8 * len(solids), len(solids)
-            lamps = slice(at + nv, at + nv + 12)
+        total = 8 * len(looks)  # box vertices first, then 12 lamp points per car
+        verts = allv[:total].reshape(-1, 8, 3)
+        boxes = [(v, BOX_FACES, c) for v, c in zip(verts, looks, strict=True)]
+        normals, facing = stacked_facing(verts, BOX_FACES, np.array([pose.x, pose.y, cam.h]))
+        box, lamp = 0, total
+        for (car, z), nb in zip(seen, n_boxes, strict=True):
+            at, nv = 8 * box, 8 * nb
+            lamps = slice(lamp, lamp + 12)
             out.append((max(z, 0.1), self._car_fn(
                 pose, car, z, light, haze_m, lights_on, shade_of(car), boxes[box:box + nb],
                 (pix[at:at + nv], front[at:at + nv]), normals[box:box + nb],
-                facing[box:box + nb], quads, zc[lamps].reshape(3, 4),
+                facing[box:box + nb], allv[lamps].reshape(3, 4, 3), zc[lamps].reshape(3, 4),
                 pix[lamps].reshape(3, 4, 2))))
-            at, box = at + nv + 12, box + nb
+            box, lamp = box + nb, lamp + 12
         return out
 
     def _car_fn(self, pose, car: CarView, z: float, light: Light, haze_m: float,
@@ -100,50 +94,6 @@ class VehiclePainter:
                         normals=normals, facing=facing)
             self._lamps(img, pose, car, light, haze, lights_on, z, quads, lamp_zc, lamp_pix)
         return draw
-
-    @staticmethod
-    def _far_solid(car: CarView, hl: float, hw: float):
-        box = box_vertices(car.x, car.y, car.heading, -hl, hl, hw, 0.15, car.height * 0.85,
-                           (0.4, 0.6, 0.1))
-        return [(box, {"*": car.colour})]
-
-    def _solids(self, car: CarView, hl: float, hw: float, height: float):
-        """Under-body, body and cabin (a truck: body and cab); their vertices are built in one
-        step (:func:`box_stack`)."""
-        body = car.colour
-        none = (0.0, 0.0, 0.0)
-        boxes = [(-hl + 0.5, hl - 0.5, hw - 0.08, 0.0, 0.42, none)]
-        if car.kind == "truck":
-            boxes += [(-hl, hl - 2.2, hw, 0.55, height, none),
-                      (hl - 2.1, hl, hw - 0.1, 0.45, height * 0.8, none)]
-            looks = [_UNDER, {"*": body}, {"*": (200, 200, 205), "front": _GLASS}]
-        else:
-            belt = {"sedan": 0.95, "suv": 1.05, "van": 1.15}[car.kind]
-            if car.kind == "van":
-                inset = (0.15, 0.9, 0.08)
-                rear, front = -hl, hl - 0.2
-            else:
-                inset = (0.3, 0.45, 0.14)
-                rear, front = -hl + (0.7 if car.kind == "sedan" else 0.35), hl - 1.5
-            boxes += [(-hl, hl, hw, 0.3, belt, none),
-                      (rear, front, hw - 0.06, belt, height, inset)]
-            looks = [_UNDER, {"*": body}, {"*": _GLASS, "top": body}]
-        verts = box_stack(car.x, car.y, car.heading, boxes)
-        return list(zip(verts, looks, strict=True))
-
-    @staticmethod
-    def _lamp_quads(pose, car: CarView, hl: float, hw: float) -> np.ndarray:
-        """World corners (3, 4, 3) of the two lamps and the plate on the end facing us."""
-        end = hl + 0.01 if _facing(pose, car) > 0 else -hl - 0.01
-        z0, z1 = (0.75, 0.92) if car.kind != "truck" else (0.7, 0.95)
-        # hw - 0.35 .. (right lamp), 0.35 - hw .. (left lamp), -0.26 .. 0.26 (plate): as
-        # hw * sign + offset, which is exact (x * +-1 and x * 0 are), so the same numbers
-        lat = hw * _LAMP_SIGN + _LAMP_OFFSET
-        out = np.empty((3, 4, 3))
-        out[..., 0], out[..., 1] = local_to_world(car.x, car.y, car.heading,
-                                                  np.full((3, 4), end), lat)
-        out[..., 2] = ((z0, z0, z1, z1), (z0, z0, z1, z1), (0.45, 0.45, 0.58, 0.58))
-        return out
 
     def _lamps(self, img, pose, car: CarView, light: Light, haze: float,
                lights_on: float, z: float, quads: np.ndarray, zc: np.ndarray,
@@ -184,3 +134,90 @@ def _facing(pose: CameraPose, car: CarView) -> float:
     return (pose.x - car.x) * math.cos(car.heading) + (pose.y - car.y) * math.sin(car.heading)
 
 
+# a box: (rear, front, half width, z0, z1, top inset (rear, front, side)), in the car's frame
+_Box = tuple[float, float, float, float, float, tuple[float, float, float]]
+_NONE = (0.0, 0.0, 0.0)
+_BELT = {"sedan": 0.95, "suv": 1.05, "van": 1.15}
+
+
+def _boxes(car: CarView, hl: float, hw: float, z: float) -> tuple[list[_Box], list[dict]]:
+    """A car's boxes and their colours: under-body, body and cabin (a truck: body and cab);
+    beyond 70 m (a car is then < 25 px wide at 640x480) one box, as level of detail."""
+    body, height = car.colour, car.height
+    if z >= 70.0:
+        return [(-hl, hl, hw, 0.15, height * 0.85, (0.4, 0.6, 0.1))], [{"*": body}]
+    boxes = [(-hl + 0.5, hl - 0.5, hw - 0.08, 0.0, 0.42, _NONE)]
+    if car.kind == "truck":
+        boxes += [(-hl, hl - 2.2, hw, 0.55, height, _NONE),
+                  (hl - 2.1, hl, hw - 0.1, 0.45, height * 0.8, _NONE)]
+        return boxes, [_UNDER, {"*": body}, {"*": (200, 200, 205), "front": _GLASS}]
+    belt = _BELT[car.kind]
+    if car.kind == "van":
+        inset = (0.15, 0.9, 0.08)
+        rear, front = -hl, hl - 0.2
+    else:
+        inset = (0.3, 0.45, 0.14)
+        rear, front = -hl + (0.7 if car.kind == "sedan" else 0.35), hl - 1.5
+    boxes += [(-hl, hl, hw, 0.3, belt, _NONE), (rear, front, hw - 0.06, belt, height, inset)]
+    return boxes, [_UNDER, {"*": body}, {"*": _GLASS, "top": body}]
+
+
+def _car_points(pose: CameraPose, seen: list[tuple[CarView, float]],
+                ) -> tuple[np.ndarray, list[dict], list[int]]:
+    """World points (P, 3) of every car in view: the 8 vertices of each of their boxes (all
+    cars' boxes first, in order), then per car the 12 corners of its two lamps and its
+    plate on the end facing us; with the boxes' colours and each car's number of boxes.
+
+    The car-frame coordinates are the Python floats that ``box_vertices``/``box_stack``
+    and the lamp quads were built from (the same sums), and the rotation into the world is
+    ``local_to_world``'s (x + fwd cos - left sin, y + fwd sin + left cos, with ``math``'s cos
+    and sin of each car's heading) element by element: the same numbers, in one set of array
+    operations for all cars instead of several per car.
+    """
+    fwd: list[float] = []
+    left: list[float] = []
+    up: list[float] = []
+    looks: list[dict] = []
+    n_boxes: list[int] = []
+    lamp_fwd: list[float] = []
+    lamp_up: list[tuple] = []
+    half_w: list[float] = []
+    for car, z in seen:
+        hl, hw = car.length / 2, car.width / 2
+        boxes, colours = _boxes(car, hl, hw, z)
+        for rear, front, w, z0, z1, (ir, ifr, iw) in boxes:
+            fwd += [rear, rear, front, front, rear + ir, rear + ir, front - ifr, front - ifr]
+            left += [-w, w, w, -w, -w + iw, w - iw, w - iw, -w + iw]
+            up += [z0, z0, z0, z0, z1, z1, z1, z1]
+        looks += colours
+        n_boxes.append(len(boxes))
+        lamp_fwd.append(hl + 0.01 if _facing(pose, car) > 0 else -hl - 0.01)
+        lamp_up.append(_LAMP_Z_TRUCK if car.kind == "truck" else _LAMP_Z)
+        half_w.append(hw)
+    n_cars = len(seen)
+    n_box_pts = len(fwd)
+    points = np.empty((n_box_pts + 12 * n_cars, 3))
+    f = np.empty(len(points))
+    lt = np.empty(len(points))
+    f[:n_box_pts] = fwd
+    lt[:n_box_pts] = left
+    points[:n_box_pts, 2] = up
+    # hw - 0.35 .. (right lamp), 0.35 - hw .. (left lamp), -0.26 .. 0.26 (plate): as
+    # hw * sign + offset, which is exact (x * +-1 and x * 0 are), so the same numbers
+    lat = np.array(half_w)[:, None, None] * _LAMP_SIGN + _LAMP_OFFSET
+    lt[n_box_pts:] = lat.reshape(-1)
+    f[n_box_pts:] = np.repeat(np.array(lamp_fwd), 12)
+    points[n_box_pts:, 2] = np.array(lamp_up).reshape(-1)
+    heading = [car.heading for car, _ in seen]
+    per_car = np.array([[car.x for car, _ in seen], [car.y for car, _ in seen],
+                        [math.cos(h) for h in heading], [math.sin(h) for h in heading]])
+    counts = np.array([8 * nb for nb in n_boxes])
+    x, y, c, s = (np.concatenate([np.repeat(col, counts), np.repeat(col, 12)])
+                  for col in per_car)
+    points[:, 0] = x + f * c - lt * s
+    points[:, 1] = y + f * s + lt * c
+    return points, looks, n_boxes
+
+
+_LAMP_Z = (0.75, 0.75, 0.92, 0.92) * 2 + (0.45, 0.45, 0.58, 0.58)
+_LAMP_Z_TRUCK = (0.7, 0.7, 0.95, 0.95) * 2 + (0.45, 0.45, 0.58, 0.58)
