@@ -114,8 +114,14 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     # What reached the runtime is what the plant sent, in order, nothing altered. A starved
     # reader loses frames (its socket overflows), and a 2-bit rolling counter that comes round
     # to the same value after a loss is a repeat to the kit's rule: bad_counter is the only
-    # rejection such a loss can cause, and the only one allowed here.
-    state = [(f.can_id, f.data) for f in logged if f.can_id != CMD_ID]
+    # rejection such a loss can cause, and the only one allowed here. "In order" is by the
+    # kernel's receive stamps, not by when the socket handed the frames over: the guest has
+    # two CPUs, vcan passes each frame on through the backlog of the CPU that sent it, and a
+    # frame sent just before the plant moved to the other CPU can reach a socket after the
+    # next one (one of 5,589 in a fresh-clone run on 2026-12-25, stamped in the plant's order
+    # and handed over 11 ms late). The estimator drops and counts such a frame (out_of_order).
+    received = sorted((f for f in logged if f.can_id != CMD_ID), key=lambda f: f.t)
+    state = [(f.can_id, f.data) for f in received]
     plant_log = [f for f in read_frames(loop.folder / "plant.can.log") if f.can_id != CMD_ID]
     sent = [(f.can_id, f.data) for f in plant_log]
     assert state and _in_order_within(state, sent), "the runtime got frames the plant never sent"
