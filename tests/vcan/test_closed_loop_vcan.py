@@ -80,7 +80,9 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     summary = json.loads((loop.run_dir / "summary.json").read_text())
     plant = json.loads((loop.folder / "plant.json").read_text())
 
-    captured = read_frames(loop.capture)  # candump's kernel filter: SteerCmd only
+    # candump's kernel filter: SteerCmd only; in the kernel's stamp order, the order sent (the
+    # guest's vcan can hand a socket a frame after the next one: see the state frames below)
+    captured = sorted(read_frames(loop.capture), key=lambda f: f.t)
     ticks = commander_ticks(loop.run_dir)
     # every command the runtime counts as sent (its ticks and stop's final ENABLE=0) is there
     assert len(captured) == sum(ticks.sent) == summary["commander"]["sent"] >= 2, (
@@ -97,6 +99,7 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     assert cantools.wait(timeout=300) == 0, cantools.err()
     decoded = [cantools_line(line) for line in cantools.out().splitlines()]
     assert len(decoded) == len(captured) and all(m and m["name"] == "SteerCmd" for m in decoded)
+    decoded.sort(key=lambda m: float(m["t"]))  # candump's lines, in stamp order as captured
     signals = [cantools_signals(m["sigs"]) for m in decoded]
     assert [m["wire"] for m in decoded] == [f"{f.can_id:03X}#{f.data.hex().upper()}"
                                              for f in captured]
