@@ -47,7 +47,7 @@ class PropPainter:
     def __init__(self, cam: PinholeCamera, scene: Scene) -> None:
         self.cam, self.scene = cam, scene
         self._house_geometry: tuple | None = None  # built on first use (static per scene)
-        self._house_normals: dict[int, tuple] = {}  # faces, colours, normals per house
+        self._house_looks: dict[int, tuple] = {}  # faces, colours, normals per house
         self._tree_table: _TreeTable | None = None  # built on first use (static per scene)
         self._pole_table: _PoleTable | None = None  # likewise
 
@@ -289,7 +289,7 @@ class PropPainter:
     def _house_look(self, i: int, verts: np.ndarray, sides: np.ndarray):
         """House ``i``'s faces, face colours and face normals: houses do not move, so these
         are kept once made."""
-        look = self._house_normals.get(i)
+        look = self._house_looks.get(i)
         if look is None:
             hs = self.scene.houses
             wall = _HOUSE_WALLS[int(hs["colour"][i] * len(_HOUSE_WALLS)) % len(_HOUSE_WALLS)]
@@ -297,7 +297,7 @@ class PropPainter:
             faces = _HOUSE_FACES[sides[i] > 0]
             colours = {"front": wall, "back": wall, "end0": wall, "end1": wall,
                        "roof_f": roof, "roof_b": roof}
-            look = self._house_normals[i] = (faces, colours, face_normals(verts[i], faces))
+            look = self._house_looks[i] = (faces, colours, face_normals(verts[i], faces))
         return look
 
     def _windows(self, pose, windows: list[np.ndarray | None]) -> list:

@@ -15,8 +15,7 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
-__all__ = ["box_vertices", "box_stack", "BOX_FACES", "face_level", "face_normals", "draw_solid",
-           "draw_solids", "batch_facing", "stacked_facing", "local_to_world"]
+__all__ = ["BOX_FACES", "face_level", "face_normals", "draw_solids", "stacked_facing"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
 # every face is listed counter-clockwise as seen from outside
@@ -24,43 +23,6 @@ BOX_FACES = {
     "rear": (0, 4, 5, 1), "front": (3, 2, 6, 7), "left": (1, 5, 6, 2),
     "right": (0, 3, 7, 4), "top": (4, 7, 6, 5),
 }
-
-
-def local_to_world(x: float, y: float, heading: float, fwd: np.ndarray,
-                   left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c, s = math.cos(heading), math.sin(heading)
-    return x + fwd * c - left * s, y + fwd * s + left * c
-
-
-def box_vertices(x: float, y: float, heading: float, rear: float, front: float, half_w: float,
-                 z0: float, z1: float, top_inset: tuple[float, float, float] = (0, 0, 0)):
-    """8 world vertices (N, 3) of a box, optionally narrower on top (rear, front, side inset)."""
-    ir, ifr, iw = top_inset
-    fwd = np.array([rear, rear, front, front, rear + ir, rear + ir, front - ifr, front - ifr])
-    left = np.array([-half_w, half_w, half_w, -half_w,
-                     -half_w + iw, half_w - iw, half_w - iw, -half_w + iw])
-    wx, wy = local_to_world(x, y, heading, fwd, left)
-    wz = np.array([z0] * 4 + [z1] * 4, dtype=np.float64)
-    return np.stack([wx, wy, wz], 1)
-
-
-def box_stack(x: float, y: float, heading: float,
-              boxes: list[tuple[float, float, float, float, float, tuple[float, float, float]]],
-              ) -> np.ndarray:
-    """(len(boxes), 8, 3) world vertices of several boxes of one body, each given as
-    :func:`box_vertices`' (rear, front, half_w, z0, z1, top_inset): the same numbers as one
-    call per box (the offsets are summed as Python floats, the rotation is element-wise), in
-    one set of array operations."""
-    fwd, left, z = [], [], []
-    for rear, front, half_w, z0, z1, (ir, ifr, iw) in boxes:
-        fwd.append([rear, rear, front, front, rear + ir, rear + ir, front - ifr, front - ifr])
-        left.append([-half_w, half_w, half_w, -half_w,
-                     -half_w + iw, half_w - iw, half_w - iw, -half_w + iw])
-        z.append([z0] * 4 + [z1] * 4)
-    out = np.empty((len(boxes), 8, 3))
-    out[..., 0], out[..., 1] = local_to_world(x, y, heading, np.array(fwd), np.array(left))
-    out[..., 2] = z
-    return out
 
 
 _SUN: tuple = (None, None)  # (light, its sun direction): one tuple, swapped atomically
@@ -131,22 +93,6 @@ def face_normals(verts: np.ndarray, faces: dict[str, tuple[int, ...]]):
     return p0, n
 
 
-def draw_solid(img: np.ndarray, cam: PinholeCamera, pose: CameraPose, verts: np.ndarray,
-               faces: dict[str, tuple[int, ...]], colours: dict[str, tuple], light: Light,
-               haze: float, shade: float = 1.0,
-               projected: tuple[np.ndarray, np.ndarray] | None = None,
-               normals: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
-    """Draw one solid's camera-facing faces; returns their outward unit normals by name.
-
-    ``colours`` maps face name (or "*") to a base BGR colour; ``shade`` scales the light (e.g.
-    inside a tunnel). Faces with no colour are skipped but still reported. ``projected``: the
-    vertices' fixed-point pixels and in-front flags, if the caller projected them already;
-    ``normals``: :func:`face_normals` of the solid, if the caller keeps them.
-    """
-    return draw_solids(img, cam, pose, [(verts, faces, colours)], light, haze, shade,
-                       projected, None if normals is None else [normals])[0]
-
-
 def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
                 solids: list[tuple[np.ndarray, dict[str, tuple[int, ...]], dict[str, tuple]]],
                 light: Light, haze: float, shade: float = 1.0,
@@ -158,7 +104,7 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
     one step and every face's normal and facing test is vectorised (plain array arithmetic:
     np.cross costs more than the whole test on arrays this small). Only faces crossing the
     near plane are clipped separately. ``facing``, with ``normals``: the facing test's
-    result per solid and face, if the caller did it already (:func:`batch_facing`)."""
+    result per solid and face, if the caller did it already (:func:`stacked_facing`)."""
     if projected is None:
         allv = np.concatenate([v for v, _, _ in solids]) if len(solids) > 1 else solids[0][0]
         xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
@@ -169,7 +115,8 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
     if normals is None or facing is None:
         eye = np.array([pose.x, pose.y, cam.h])
         if normals is None and len(solids) > 1 and _one_shape(solids):
-            normals, facing = _batch_facing(solids, eye)
+            normals, facing = stacked_facing(np.stack([v for v, _, _ in solids]),
+                                             solids[0][1], eye)
         else:
             if normals is None:
                 normals = [face_normals(verts, faces) for verts, faces, _ in solids]
@@ -211,25 +158,12 @@ def _one_shape(solids) -> bool:
     return all(f is faces0 and len(v) == len(verts0) for v, f, _ in solids)
 
 
-def batch_facing(solids, eye: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]],
-                                                  list[list[bool]]]:
-    """Normals and facing test of solids of one shape, ``(verts, faces, ...)`` each, seen
-    from ``eye``: what :func:`draw_solids` computes for them (pass both back to it)."""
-    return _batch_facing(solids, eye)
-
-
-def _batch_facing(solids, eye: np.ndarray) -> tuple[list[tuple[np.ndarray, np.ndarray]],
-                                                    list[list[bool]]]:
-    """:func:`face_normals` and the facing test of solids of one shape, stacked: the same
-    element-wise arithmetic as solid by solid (each sum is still over one face's three
-    products, in order), in one set of array operations instead of one per solid."""
-    return stacked_facing(np.stack([v for v, _, _ in solids]), solids[0][1], eye)
-
-
 def stacked_facing(verts: np.ndarray, faces: dict[str, tuple[int, ...]], eye: np.ndarray,
                    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[list[bool]]]:
-    """:func:`batch_facing` of solids whose vertices are already one (solids, vertices, 3)
-    array, all with ``faces`` (a caller that built them together need not stack them)."""
+    """:func:`face_normals` and the facing test of solids of one shape, their vertices one
+    (solids, vertices, 3) array, all with ``faces``, seen from ``eye``: the same element-wise
+    arithmetic as solid by solid (each sum is still over one face's three products, in
+    order), in one set of array operations instead of one per solid."""
     table = _table(faces)
     p0 = verts[:, table.first[:, 0]]
     a = verts[:, table.first[:, 1]] - p0

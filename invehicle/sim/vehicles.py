@@ -168,11 +168,11 @@ def _car_points(pose: CameraPose, seen: list[tuple[CarView, float]],
     cars' boxes first, in order), then per car the 12 corners of its two lamps and its
     plate on the end facing us; with the boxes' colours and each car's number of boxes.
 
-    The car-frame coordinates are the Python floats that ``box_vertices``/``box_stack``
-    and the lamp quads were built from (the same sums), and the rotation into the world is
-    ``local_to_world``'s (x + fwd cos - left sin, y + fwd sin + left cos, with ``math``'s cos
-    and sin of each car's heading) element by element: the same numbers, in one set of array
-    operations for all cars instead of several per car.
+    The car-frame coordinates are sums of Python floats (a box's rear/front with its top
+    inset, its half width with the side inset), and the rotation into the world is x + fwd
+    cos - left sin, y + fwd sin + left cos with ``math``'s cos and sin of each car's heading,
+    element by element: the numbers the per-car construction this replaced gave
+    (tools/render_digest.py), in one set of array operations for all cars.
     """
     fwd: list[float] = []
     left: list[float] = []
