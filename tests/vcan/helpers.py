@@ -18,13 +18,13 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from invehicle.bus.logio import LogReader
 
-__all__ = ["raw_sockets", "Proc", "spawn", "start_listening", "invehicle", "run", "Frame", "read_frames",
+__all__ = ["raw_sockets", "Proc", "spawn", "start_listening", "invehicle", "run", "Frame", "read_frames", "in_stamp_order",
            "frame_keys", "first_mismatch", "timing", "timing_text", "SOCKET_WAIT_S",
            "CLOCK_EPS_S", "replay_summary", "check_player_timing", "check_within_lifetime",
            "Ticks", "commander_ticks", "check_commander_gaps", "cantools_line",
@@ -208,6 +208,18 @@ def read_frames(path: Path | str) -> list[Frame]:
     """
     stat = Path(path).stat()
     return list(_read_frames(str(path), stat.st_mtime_ns, stat.st_size))
+
+
+def in_stamp_order(frames: Iterable[Frame]) -> list[Frame]:
+    """``frames`` sorted by their kernel receive stamps (stable: equal stamps keep their order).
+
+    Why: a socket may be handed a frame after the one sent next. The guest has two CPUs and
+    vcan passes each frame on through the backlog of the CPU that sent it, so a frame sent
+    just before the sender moved to the other CPU can arrive late (one of 5,589 state frames
+    in a fresh-clone run on 2026-12-25, handed over 11 ms late). The kernel stamps each
+    frame as it is queued, in the order sent, so by those stamps the order is the sender's.
+    """
+    return sorted(frames, key=lambda f: f.t)
 
 
 @functools.lru_cache(maxsize=16)

@@ -44,6 +44,7 @@ from .helpers import (
     check_commander_gaps,
     commander_ticks,
     first_mismatch,
+    in_stamp_order,
     read_frames,
 )
 from .loop import CAMERA_FPS, CMD_ID, MAX_RUN_S, ClosedLoop
@@ -80,9 +81,8 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     summary = json.loads((loop.run_dir / "summary.json").read_text())
     plant = json.loads((loop.folder / "plant.json").read_text())
 
-    # candump's kernel filter: SteerCmd only; in the kernel's stamp order, the order sent (the
-    # guest's vcan can hand a socket a frame after the next one: see the state frames below)
-    captured = sorted(read_frames(loop.capture), key=lambda f: f.t)
+    # candump's kernel filter: SteerCmd only; in the order sent (helpers.in_stamp_order)
+    captured = in_stamp_order(read_frames(loop.capture))
     ticks = commander_ticks(loop.run_dir)
     # every command the runtime counts as sent (its ticks and stop's final ENABLE=0) is there
     assert len(captured) == sum(ticks.sent) == summary["commander"]["sent"] >= 2, (
@@ -118,12 +118,9 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
     # reader loses frames (its socket overflows), and a 2-bit rolling counter that comes round
     # to the same value after a loss is a repeat to the kit's rule: bad_counter is the only
     # rejection such a loss can cause, and the only one allowed here. "In order" is by the
-    # kernel's receive stamps, not by when the socket handed the frames over: the guest has
-    # two CPUs, vcan passes each frame on through the backlog of the CPU that sent it, and a
-    # frame sent just before the plant moved to the other CPU can reach a socket after the
-    # next one (one of 5,589 in a fresh-clone run on 2026-12-25, stamped in the plant's order
-    # and handed over 11 ms late). The estimator drops and counts such a frame (out_of_order).
-    received = sorted((f for f in logged if f.can_id != CMD_ID), key=lambda f: f.t)
+    # kernel's receive stamps (helpers.in_stamp_order); the estimator drops and counts a frame
+    # handed over after a newer one (out_of_order).
+    received = in_stamp_order(f for f in logged if f.can_id != CMD_ID)
     state = [(f.can_id, f.data) for f in received]
     plant_log = [f for f in read_frames(loop.folder / "plant.can.log") if f.can_id != CMD_ID]
     sent = [(f.can_id, f.data) for f in plant_log]
@@ -160,8 +157,8 @@ def test_runtime_commands_on_vcan_are_captured_decoded_and_accepted_by_the_plant
              for (ta, a), (tb, b) in zip(enabled, enabled[1:], strict=False)
              if tb - ta <= 0.05 and abs(a["CMD_ANGLE"] - a["ANGLE"]) >= 1.0]
     towards = sum(move > 0 for move in moves)
-    assert median_off < 1.0 or (moves and towards >= 0.9 * len(moves)), (
-        median_off, towards, len(moves))
+    assert moves or median_off < 1.0, (median_off, len(following))  # nothing to judge: on it
+    assert towards >= 0.9 * len(moves), (median_off, towards, len(moves))
     assert plant["plant"]["frames_published"] > 0 and summary["frames"]["predictions"] > 0
     record_property("vcan", (
         f"closed loop on {loop.iface}: the runtime was up {loop.ready_after:.0f} s after start "
