@@ -27,14 +27,33 @@ room for the model's jitter). Until the safety layer first engages, the lock may
 grid by up to ``acquire_s`` (a quarter period) per tick instead: those ticks send ENABLE=0,
 which steers nothing, and the lock is acquired from the first few predictions, during the
 safety layer's recover hold, rather than over up to a second of 0.25 ms steps (which put the
-first frames' waits into the p99 of a short run). What the kit sees: SteerCmd every 20 ms;
+first frames' waits into the p99 of a short run). What the kit sees with the lock alone
+(``early_s`` = 0): SteerCmd every 20 ms;
 before the first engagement a few periods of 15-25 ms, all ENABLE=0; engaged, each period
-between 19.75 and 20.25 ms while the lock moves and exactly 20 ms once it holds; nothing else changes
+between 19.75 and 20.25 ms while the lock moves and exactly 20 ms once it holds; nothing else
+changes
 (the same frames, counters and CRCs; every tick still asks the safety layer with the inputs as
 of now, so the watchdogs keep their meaning and their one-period reaction). Frames come at 20
 FPS and commands at 50 Hz, so the two predictions in each 100 ms fall 10 ms apart on the
 20 ms grid: one is sent ``margin_s`` after it is ready, the other ``margin_s`` + 10 ms, instead
 of anywhere in 0-20 ms as the grid's phase at start happened to give.
+
+Early ticks (``early_s``, half a period in the runtime: ``[command] early_ms`` in the safety
+file): a tick may go out up to ``early_s`` before its grid time, the moment a fresh prediction
+is ready, instead of waiting for the grid. The window lies inside the tick's own period, so
+every period of the grid still carries exactly one command (50 per second at 20 ms), and no
+two commands are less than ``period - early_s`` apart; a tick that did not go out early goes
+out on the grid. With the lock the pattern becomes: one frame of each pair is sent at once
+(its tick brought forward by about the margin), the other when its tick's window opens, about
+the margin after it was ready, instead of ``margin_s`` + 10 ms. What the kit sees at 20 ms:
+one SteerCmd in every 20 ms period, consecutive ones 10-30 ms apart (in each 100 ms one pair
+about 10 ms apart and one about 30 ms apart), the same frames, counters and CRCs. The
+watchdogs keep their one-period reaction: after a tick that went out early the next grid time
+is up to ``period + early_s`` away, so one period after that tick the commander asks the safety
+layer, without stepping it, whether the car must be let go (:meth:`Safety.would_disengage`,
+on ``peek(now)``, inputs read without consuming anything); if so the tick goes out then. Each
+record says how early its tick was due and why (``early_s``, ``trigger``), and how far the lock
+moved its grid time (``shift_s``), so a record of the ticks bounds every gap between them.
 """
 
 from __future__ import annotations
@@ -66,7 +85,12 @@ log = logging.getLogger(__name__)
 class SentCommand:
     """One tick: the command, the frame, when it was sent (CAN clock, s), and whether it was.
 
-    ``lateness_s``: how far after its deadline the tick ran (the commander's jitter).
+    ``lateness_s``: how far after it was due the tick ran (the commander's jitter): due at
+    its grid time, or, brought forward, when its prediction was ready (or the tick's window
+    opened) or when the one-period check found a fault. ``early_s``: how far before its grid
+    time it was due (0 on the grid); ``trigger``: ``grid``, ``prediction`` or ``check``;
+    ``shift_s``: how far the phase lock moved this tick's grid time from one period after the
+    last one (so a record of the ticks bounds every gap between them exactly).
     """
 
     t: float
@@ -74,6 +98,9 @@ class SentCommand:
     frame: can.Message
     sent: bool
     lateness_s: float
+    early_s: float = 0.0
+    trigger: str = "grid"
+    shift_s: float = 0.0
 
 
 class Commander:
@@ -82,6 +109,11 @@ class Commander:
     ``inputs(now)`` returns the safety inputs at ``now`` (e.g. ``InputBoard.snapshot``);
     ``on_bus_error(t, detail)`` is told about failed sends (e.g. ``InputBoard.note_bus_error``);
     ``on_sent(record)`` sees every tick (the run-folder writer). ``clock`` is the CAN clock.
+
+    ``early_s`` > 0 lets a fresh prediction bring its tick forward by up to that much (at
+    most half a period; module docstring); it needs ``peek(now)``, the safety inputs as of
+    ``now`` read without side effects, for the check that keeps a fault's reaction within
+    one period after a tick that went out early.
     """
 
     def __init__(self, bus: can.BusABC, profile: VehicleProfile, safety: Safety,
@@ -90,7 +122,9 @@ class Commander:
                  on_sent: Callable[[SentCommand], None] | None = None,
                  clock: Callable[[], float] = time.time, keep: int = 3000,
                  phase_lock: bool = False, margin_s: float = 0.002,
-                 slew_s: float = 0.00025, acquire_s: float | None = None) -> None:
+                 slew_s: float = 0.00025, acquire_s: float | None = None,
+                 early_s: float = 0.0,
+                 peek: Callable[[float], SafetyInputs] | None = None) -> None:
         spec = profile.command
         if spec is None or spec.kind != "angle":
             kind = "none" if spec is None else spec.kind
@@ -100,16 +134,27 @@ class Commander:
         self.spec = spec
         self.encoder = FrameEncoder(profile.codec())
         self.period = safety.config.command_period_s
+        if not 0.0 <= early_s <= self.period / 2 + 1e-12:
+            raise ConfigError(f"commander: early_s must be within 0..{self.period / 2:g} s "
+                              f"(half the period), got {early_s!r}")
+        if early_s and peek is None:
+            raise ConfigError("commander: early ticks need peek(now) for the one-period "
+                              "fault check")
+        self.early_s, self.peek = early_s, peek
         self.on_bus_error, self.on_sent, self.clock = on_bus_error, on_sent, clock
         self.records: deque[SentCommand] = deque(maxlen=keep)
         self.counts = {"ticks": 0, "sent": 0, "send_errors": 0, "missed_periods": 0,
-                       "reanchored": 0, "tick_errors": 0}
+                       "reanchored": 0, "tick_errors": 0, "early_prediction": 0,
+                       "early_check": 0, "peek_errors": 0}
         self.failure: str | None = None  # why the thread ended, if it ended on its own
         self._lateness: deque[float] = deque(maxlen=10_000)
         self.phase_lock, self.margin_s, self.slew_s = phase_lock, margin_s, slew_s
         self.acquire_s = self.period / 4 if acquire_s is None else acquire_s
         self._engaged_once = False  # the fast acquisition ends for good at the first engage
         self._ready: deque[float] = deque(maxlen=20)  # monotonic times predictions were ready
+        self._consumed = -math.inf  # the newest ready time when the last tick began
+        self._kick = threading.Event()  # set by note_ready and stop: wakes an early tick
+        self._early: deque[float] = deque(maxlen=10_000)  # how early each tick went out (s)
         self.phase = {"shifts": 0, "shifted_ms": 0.0, "wait_ms": None}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -147,6 +192,7 @@ class Commander:
     def stop(self, timeout: float = 1.0) -> None:
         """Stop ticking, then send one last enable=0 command from ``Safety.shutdown``."""
         self._stop.set()
+        self._kick.set()
         if self._thread is not None:
             self._thread.join(timeout)
         now = self.clock()
@@ -173,14 +219,18 @@ class Commander:
             self._guarded_send(_disabled(now), now, 0.0)
 
     def _loop(self) -> None:
-        deadline = time.monotonic()
+        deadline, last, shift = time.monotonic(), None, 0.0
         while not self._stop.is_set():
-            delay = deadline - time.monotonic()
-            if delay > 0 and self._stop.wait(delay):
+            due, trigger = self._wait_until_due(deadline, last)
+            if due is None:
                 break
-            start = time.monotonic()
+            start = last = time.monotonic()
+            # before the inputs are read: a prediction posted after this may or may not be
+            # in them, and if it is, the next tick's early start carries nothing new (harmless)
+            self._consumed = self._ready[-1] if self._ready else -math.inf
+            self.tick(lateness=max(start - due, 0.0), early=deadline - due, trigger=trigger,
+                      shift=shift)
             lateness = start - deadline
-            self.tick(lateness=max(lateness, 0.0))
             if lateness > self.period / 2:
                 # Too late to keep the grid without two frames nearly back to back: the
                 # missed periods are skipped (counted), and the grid restarts from this tick.
@@ -189,13 +239,82 @@ class Commander:
                 deadline = start + self.period
             else:
                 deadline += self.period
-            if self.phase_lock:
-                deadline += self._phase_shift(deadline, *self._lock_limits())
+            shift = self._phase_shift(deadline, *self._lock_limits()) if self.phase_lock else 0.0
+            deadline += shift
+
+    def _wait_until_due(self, deadline: float, last: float | None) -> tuple[float | None, str]:
+        """Sleep until the next tick is due; returns (when it was due, why), or (None, "")
+        once stopped.
+
+        On the grid the tick is due at ``deadline``. With ``early_s``, a prediction that is
+        ready within ``early_s`` before the deadline (its window) makes the tick due at once,
+        and one ready before the window opens makes it due when the window opens: the tick
+        still belongs to its own period (the window lies inside it), so every period carries
+        exactly one command, and two commands are at least ``period - early_s`` apart. After
+        a tick that went out early the next grid time is up to ``period + early_s`` away, so
+        one period after that tick the safety layer is asked, without stepping it, whether
+        the car must be let go (:meth:`Safety.would_disengage`); if so the tick is due then,
+        and a fault still reaches the bus within one period of the command before it."""
+        early = self.early_s
+        opens = self.window_opens(deadline, last)
+        check = last + self.period if early and last is not None else None
+        if check is not None and check >= deadline:
+            check = None
+        while True:
+            now = time.monotonic()
+            if self._stop.is_set():
+                return None, ""
+            if now >= deadline:
+                return deadline, "grid"
+            if early and now >= opens:
+                self._kick.clear()  # before looking: a note after this wakes the wait below
+                ready = self._fresh_ready()
+                if ready is not None:
+                    self.counts["early_prediction"] += 1
+                    return max(ready, opens), "prediction"
+            if check is not None and now >= check:
+                due, check = check, None
+                if self._urgent():
+                    self.counts["early_check"] += 1
+                    return due, "check"
+            wake = min(t for t in (deadline, check, opens if now < opens else None)
+                       if t is not None)
+            if early and now >= opens:
+                self._kick.wait(wake - now)
+            else:
+                self._stop.wait(wake - now)
+
+    def window_opens(self, deadline: float, last: float | None) -> float:
+        """When the tick due at ``deadline`` may go out for a fresh prediction: ``early_s``
+        before it, and never sooner than ``period - early_s`` after the last tick began at
+        ``last`` (a late tick does not shorten the gap after it)."""
+        opens = deadline - self.early_s
+        if last is not None:
+            opens = max(opens, last + self.period - self.early_s)
+        return opens
+
+    def _fresh_ready(self) -> float | None:
+        """When the newest prediction became ready, if no tick has begun since."""
+        newest = self._ready[-1] if self._ready else None
+        return newest if newest is not None and newest > self._consumed else None
+
+    def _urgent(self) -> bool:
+        """Whether the safety layer would let go of the car now; a peek that fails counts as
+        yes (the tick then runs, and faults itself if its inputs fail too)."""
+        try:
+            now = self.clock()
+            return self.safety.would_disengage(now, self.peek(now))
+        except Exception:
+            self.counts["peek_errors"] += 1
+            log.exception("commander: the one-period check failed (ticking now instead)")
+            return True
 
     def note_ready(self, t_monotonic: float | None = None) -> None:
         """A prediction became ready now (or at ``t_monotonic``, ``time.monotonic`` clock):
-        what the phase lock aligns the grid with. Safe from any thread."""
+        what the phase lock aligns the grid with, and what brings a tick forward (with
+        ``early_s``). Safe from any thread."""
         self._ready.append(time.monotonic() if t_monotonic is None else t_monotonic)
+        self._kick.set()
 
     def _lock_limits(self) -> tuple[float, float]:
         """(slew, reach) for this tick's :meth:`_phase_shift`: until the safety layer first
@@ -238,11 +357,18 @@ class Commander:
         waits = np.mod(deadline - self.margin_s - ready, period)[None, :] + shifts[:, None]
         waits += period * (waits < 0)
         waits -= period * (waits >= period)
+        if self.early_s:
+            # a prediction within a tick's window goes out at once: only the time before the
+            # window opens is waited
+            np.maximum(waits - self.early_s, 0.0, out=waits)
         # of (nearly) equal phases the nearest: the 100 ms pattern has two equal optima, and
         # hunting between them would move the grid for ever
         cost = waits.mean(axis=1) + 0.02 * np.abs(shifts)
         best = float(shifts[int(np.argmin(cost))])
-        self.phase["wait_ms"] = float(np.mod(deadline + best - ready, period).mean() * 1e3)
+        wait = np.mod(deadline + best - ready, period)
+        if self.early_s:
+            wait = np.maximum(wait - self.early_s, 0.0)
+        self.phase["wait_ms"] = float(wait.mean() * 1e3)
         slew = self.slew_s if slew is None else slew
         shift = min(max(best, -slew), slew)
         if abs(best) < 0.5 * period * (_CANDIDATES[1] - _CANDIDATES[0]):  # best: hold still
@@ -251,16 +377,18 @@ class Commander:
         self.phase["shifted_ms"] += shift * 1e3
         return shift
 
-    def tick(self, lateness: float = 0.0) -> SentCommand | None:
+    def tick(self, lateness: float = 0.0, early: float = 0.0, trigger: str = "grid",
+             shift: float = 0.0) -> SentCommand | None:
         """One period's work: ask the safety layer, encode, send. Public for tests and for
         running without the thread. Returns None when the tick failed (then the safety layer
         is faulted and an ENABLE=0 frame went out if the bus took it)."""
         self.counts["ticks"] += 1
         self._lateness.append(lateness)
+        self._early.append(early)
         now = self.clock()
         try:
             command = self.safety.step(now, self.inputs(now))
-            return self._send(command, now, lateness)
+            return self._send(command, now, lateness, early, trigger, shift)
         except Exception as exc:  # a bug upstream or an unencodable command: fail safe
             self.counts["tick_errors"] += 1
             reason = f"tick failed: {type(exc).__name__}: {' '.join(str(exc).split())}"
@@ -269,17 +397,19 @@ class Commander:
                 self.safety.fault(now, reason)
             except Exception:
                 log.exception("commander: could not fault the safety layer")
-            self._guarded_send(_disabled(now), now, lateness)
+            self._guarded_send(_disabled(now), now, lateness, early, trigger, shift)
             return None
 
-    def _guarded_send(self, command: SteerCommand, now: float, lateness: float) -> None:
+    def _guarded_send(self, command: SteerCommand, now: float, lateness: float,
+                      early: float = 0.0, trigger: str = "grid", shift: float = 0.0) -> None:
         """Send ``command`` (an ENABLE=0 one) and never raise: the last resort of a tick."""
         try:
-            self._send(command, now, lateness)
+            self._send(command, now, lateness, early, trigger, shift)
         except Exception:
             log.exception("commander: could not send ENABLE=0 at %.3f", now)
 
-    def _send(self, command: SteerCommand, now: float, lateness: float) -> SentCommand:
+    def _send(self, command: SteerCommand, now: float, lateness: float, early: float = 0.0,
+              trigger: str = "grid", shift: float = 0.0) -> SentCommand:
         frame = self.encoder.frame(self.spec.message, self.signals(command), timestamp=now)
         try:
             self.bus.send(frame, timeout=self.period / 2)
@@ -294,18 +424,23 @@ class Commander:
                             detail)
             if self.on_bus_error is not None:
                 self.on_bus_error(now, f"send failed: {detail}")
-        record = SentCommand(now, command, frame, sent, lateness)
+        record = SentCommand(now, command, frame, sent, lateness, early, trigger, shift)
         self.records.append(record)
         if self.on_sent is not None:
             self.on_sent(record)
         return record
 
     def stats(self) -> dict:
-        """Counts and the tick lateness (jitter) in ms: mean, p99, max."""
+        """Counts, the tick lateness (jitter) in ms (mean, p99, max) and how early the ticks
+        went out (ms before their grid times: mean, p99, max)."""
         late = np.asarray(self._lateness, dtype=float) * 1e3
         jitter = ({"mean_ms": float(late.mean()), "p99_ms": float(np.percentile(late, 99)),
                    "max_ms": float(late.max())} if late.size else {})
-        return {**self.counts, "period_ms": self.period * 1e3, "lateness": jitter,
+        ahead = np.asarray(self._early, dtype=float) * 1e3
+        early = ({"mean_ms": float(ahead.mean()), "p99_ms": float(np.percentile(ahead, 99)),
+                  "max_ms": float(ahead.max())} if ahead.size else {})
+        return {**self.counts, "period_ms": self.period * 1e3, "early_ms": self.early_s * 1e3,
+                "lateness": jitter, "early": early,
                 **({"phase_lock": dict(self.phase)} if self.phase_lock else {})}
 
 

@@ -78,6 +78,19 @@ class SafetyConfig:
     recover_hold_s: float = 0.5
     command_period_s: float = 0.020
     auto_engage: bool = False
+    command_early_s: float | None = None  # None: half the period (see ``early_s``)
+
+    @property
+    def early_s(self) -> float:
+        """How far before its grid time a tick may go out for a fresh prediction (s).
+
+        Half the period unless the file says otherwise: then every 20 ms slot of the grid
+        still carries exactly one command, consecutive commands are 10-30 ms apart, and the
+        camera's 50 ms frames (2.5 periods) no longer make every other prediction wait half a
+        period for its tick (docs/runtime.md). 0 keeps each command on the grid."""
+        if self.command_early_s is None:
+            return self.command_period_s / 2
+        return self.command_early_s
 
 
 # TOML table -> key -> (SafetyConfig/SteeringLimits attribute, factor to SI)
@@ -93,8 +106,12 @@ _SCHEMA: dict[str, dict[str, tuple[str, float]]] = {
                "e2e_window_failures": ("e2e_window_failures", 1.0),
                "bus_error_hold_ms": ("bus_error_hold_s", 1e-3),
                "recover_hold_ms": ("recover_hold_s", 1e-3)},
-    "command": {"period_ms": ("command_period_s", 1e-3), "auto_engage": ("auto_engage", 1.0)},
+    "command": {"period_ms": ("command_period_s", 1e-3), "auto_engage": ("auto_engage", 1.0),
+                "early_ms": ("command_early_s", 1e-3)},
 }
+# Keys a file may leave out (their SafetyConfig default applies): files written before the
+# key existed keep loading, with the behaviour the key's docstring gives.
+_OPTIONAL = frozenset({"early_ms"})
 # Physical range of every value, in the file's units (inclusive). Why these bounds:
 # steering wheels turn at most ~3 turns lock to lock (540 deg a side; model output a little
 # more), a human hand moves a wheel at up to ~1,000 deg/s, road cars stay below 10 m/s^2 of
@@ -108,7 +125,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "state_ms": (10.0, 1000.0), "camera_ms": (20.0, 1000.0), "prediction_ms": (20.0, 1000.0),
     "e2e_failures": (1, 100), "e2e_window": (2, 1000), "e2e_window_failures": (1, 1000),
     "bus_error_hold_ms": (10.0, 60000.0), "recover_hold_ms": (0.0, 60000.0),
-    "period_ms": (5.0, 50.0),
+    "period_ms": (5.0, 50.0), "early_ms": (0.0, 25.0),
 }
 _LIMIT_KEYS = {"max_angle_deg", "max_rate_deg_s", "max_lateral_accel", "model_output_max_deg",
                "wheelbase_m", "steering_ratio"}
@@ -140,6 +157,11 @@ def load_safety_config(path: str | Path | None = None, **overrides: Any) -> Safe
         raise ConfigError(f"{where}: limits.model_output_max_deg must be >= max_angle_deg")
     if values["e2e_window_failures"] > values["e2e_window"]:
         raise ConfigError(f"{where}: faults.e2e_window_failures must be <= faults.e2e_window")
+    early = values.get("command_early_s")
+    if early is not None and early > values["command_period_s"] / 2 + 1e-12:
+        # further forward, two commands could be less than half a period apart
+        raise ConfigError(f"{where}: command.early_ms must be at most half of "
+                          f"command.period_ms ({values['command_period_s'] * 500:g})")
     return SafetyConfig(limits=limits, **values)
 
 
@@ -158,6 +180,9 @@ def _read(where: Path, raw: dict[str, Any]) -> dict[str, Any]:
                                   f"(known: {', '.join(keys)})")
         for key, (name, factor) in keys.items():
             if key not in section:
+                if key in _OPTIONAL:
+                    values[name] = None
+                    continue
                 raise ConfigError(f"{where}: {table}.{key}: missing")
             values[name] = _check(f"{where}: {table}.{key}", key, section[key], factor)
     return values

@@ -216,6 +216,18 @@ class Safety:
             return [(Check.MODEL_OUTPUT_RANGE, f"prediction {math.degrees(angle):.1f} deg")]
         return []
 
+    def would_disengage(self, now: float, inp: SafetyInputs) -> bool:
+        """Whether a step at ``now`` with ``inp`` would end the engagement (a check failing,
+        or a disengage request waiting), without taking that step: the commander asks this
+        between ticks when its last tick went out early, so that a fault still reaches the
+        bus within one period of the command before it."""
+        if self.state is not EngageState.ENGAGED or self._shut:
+            return False
+        with self._lock:
+            if self._request == "disengage":
+                return True
+        return bool(self.check(now, inp))
+
     # -- the step ----------------------------------------------------------------------------
     def step(self, now: float, inp: SafetyInputs) -> SteerCommand:
         """Run the checks, advance the state machine and return the command to send now."""

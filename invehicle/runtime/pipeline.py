@@ -14,12 +14,15 @@ them; docs/runtime.md has the picture. Threads:
 * the commander (50 Hz, absolute deadlines): ``inputs(now)`` -> safety -> SteerCmd;
 * the run folder's writer.
 
-Commands stay on the commander's fixed-period grid (no extra send on a fresh prediction):
-the kit, the jitter figure and the watchdog all see one frame per period. The grid is
-phase-locked to the predictions (:class:`~invehicle.control.commander.Commander`'s
-``phase_lock``: the model thread reports each prediction's ready time), so the wait between a
-prediction and the command that carries it (``lat_tick_ms``) is about 2 ms for one frame of
-each pair and 12 ms for the other, rather than 0-20 ms by the phase the grid had at start.
+Commands keep to the commander's fixed-period grid, one per period (no extra send on a fresh
+prediction): the kit, the jitter figure and the watchdog all see one frame per period. The
+grid is phase-locked to the predictions (:class:`~invehicle.control.commander.Commander`'s
+``phase_lock``: the model thread reports each prediction's ready time), and a fresh
+prediction may bring its period's tick forward by up to the safety file's ``early_ms`` (half
+a period by default), so the wait between a prediction and the command that carries it
+(``lat_tick_ms``) is a few ms for both frames of each pair, rather than about 2 and 12 ms on
+the locked grid alone, or 0-20 ms by the phase the grid had at start. The commander's check
+between ticks reads the inputs through :meth:`Runtime._peek_inputs`, which consumes nothing.
 
 The predictor is reset only after a gap longer than ``max_gap_s``: a reset costs
 ``receptive_frames - 1`` frames without a prediction (250 ms for Deep Steering, more than the
@@ -36,6 +39,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
+from dataclasses import replace
 
 import can
 
@@ -89,6 +93,13 @@ class E2EWatch:
             run = self.reader.e2e_failure_run(message)
             with self._lock:
                 self._peak = max(self._peak, run)
+
+    def peek(self, current: dict[str, int]) -> tuple[int, int]:
+        """What :meth:`take` would return now, leaving the peak for the next tick."""
+        now = max((run for m, run in current.items() if m in self.messages), default=0)
+        with self._lock:
+            return (max(self._peak, now),
+                    max((sum(w) for w in self._windows.values()), default=0))
 
     def take(self, current: dict[str, int]) -> tuple[int, int]:
         now = max((run for m, run in current.items() if m in self.messages), default=0)
@@ -151,7 +162,8 @@ class Runtime:
         self.commander = Commander(self.tx, profile, safety, self._inputs,
                                    on_bus_error=self.board.note_bus_error,
                                    on_sent=self._on_sent, clock=clock,
-                                   phase_lock=phase_lock)
+                                   phase_lock=phase_lock, early_s=safety.config.early_s,
+                                   peek=self._peek_inputs)
         self.counts: Counter = Counter()
         self.scheduling = "normal"  # what the builder was granted (see invehicle/realtime.py)
         self.started: float | None = None
@@ -287,6 +299,18 @@ class Runtime:
         self._tick_reader_t = max(times) if times else None
         return inputs
 
+    def _peek_inputs(self, now: float) -> SafetyInputs:
+        """The inputs a tick at ``now`` would see, read without taking anything: the
+        commander's one-period check between ticks (it must not consume the E2E peak or the
+        bus-error count the next tick acts on)."""
+        health = self.reader.health()
+        run, window = self.e2e.peek(health.e2e_failure_runs)
+        inputs = replace(self.board.snapshot(now), e2e_failure_run=run,
+                         e2e_window_failures=window)
+        if health.bus_errors > self._bus_errors_seen:  # not yet on the board
+            inputs = replace(inputs, bus_error_t=now)
+        return inputs
+
     def _on_sent(self, record: SentCommand) -> None:
         t_sent = self.clock()
         inputs, self._tick_inputs = self._tick_inputs, None  # None: the shutdown frame
@@ -297,7 +321,9 @@ class Runtime:
         row = {"t": record.t, "t_sent": t_sent, "enable": cmd.enable, "angle_deg": cmd.angle_deg,
                "target_deg": cmd.target_deg, "state": cmd.state.value,
                "failed": "|".join(cmd.failed), "lateness_ms": record.lateness_s * 1e3,
-               "sent": record.sent, "prediction_t": prediction_t, "reader_t": reader_t}
+               "sent": record.sent, "prediction_t": prediction_t, "reader_t": reader_t,
+               "early_ms": record.early_s * 1e3, "shift_ms": record.shift_s * 1e3,
+               "trigger": record.trigger}
         self.folder.command(row, record.frame if record.sent else None)
 
     def _on_transition(self, transition: Transition) -> None:

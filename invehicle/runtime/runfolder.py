@@ -55,7 +55,7 @@ FRAME_COLUMNS = (
 )
 COMMAND_COLUMNS = (
     "t", "t_sent", "enable", "angle_deg", "target_deg", "state", "failed", "lateness_ms",
-    "sent", "prediction_t", "reader_t",
+    "sent", "prediction_t", "reader_t", "early_ms", "shift_ms", "trigger",
 )
 _STOP = object()
 

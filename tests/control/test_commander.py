@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import math
+import sys
 import threading
 import time
-import uuid
+from pathlib import Path
 
 import can
 import numpy as np
@@ -17,66 +17,25 @@ from invehicle.control.inputs import InputBoard
 from invehicle.control.limits import load_safety_config
 from invehicle.control.safety import Check, EngageState, Safety
 from invehicle.errors import ConfigError
-from invehicle.vehicle.fields import FieldUpdate
 from invehicle.vehicle.profile import load_profile
 from invehicle.vehicle.state import StateEstimator
+
+sys.path.insert(0, str(Path(__file__).parent))
+from feeder import Feeder, wait_until  # noqa: E402
 
 DBW = load_profile("dbw")
 
 
-class Feeder:
-    """Plays the reader, camera and model threads: fresh state at 100 Hz, frames and
-    predictions at 20 Hz, until told to stop one of them."""
-
-    def __init__(self, board: InputBoard, estimator: StateEstimator,
-                 target: float = math.radians(4.0)) -> None:
-        self.board, self.estimator, self.target = board, estimator, target
-        self.predicting = threading.Event()
-        self.predicting.set()
-        self.last_prediction_t = math.nan
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        k = 0
-        while not self._stop.wait(0.01):
-            now = time.time()
-            for field, value in (("angle", math.radians(3.0)), ("speed", 12.0), ("torque", 0.2)):
-                update = FieldUpdate(now, field, value, "test", None)
-                self.estimator.update(update)
-                self.board.note_field(update)
-            k += 1
-            if k % 5 == 0:
-                self.board.note_frame(now - 0.02)
-                if self.predicting.is_set():
-                    self.last_prediction_t = now - 0.02
-                    self.board.note_prediction(self.last_prediction_t, self.target)
-
-    def __enter__(self) -> Feeder:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
-@pytest.fixture
-def buses():
-    channel = f"cmd-{uuid.uuid4().hex[:8]}"
-    tx = can.Bus(interface="virtual", channel=channel)
-    rx = can.Bus(interface="virtual", channel=channel)
-    yield tx, rx
-    tx.shutdown()
-    rx.shutdown()
-
-
-def rig(bus: can.BusABC, **config):
+def rig(bus: can.BusABC, early: bool = False, **config):
+    """Safety, estimator, board and commander; with ``early``, the runtime's early ticks (a
+    fresh prediction brings its tick forward; the Feeder must then be given the commander)."""
     cfg = load_safety_config(auto_engage=True, recover_hold_s=0.1, **config)
     safety = Safety(cfg, DBW.override_torque)
     estimator = StateEstimator(DBW)
     board = InputBoard(estimator)
-    commander = Commander(bus, DBW, safety, board.snapshot, on_bus_error=board.note_bus_error)
+    commander = Commander(bus, DBW, safety, board.snapshot, on_bus_error=board.note_bus_error,
+                          early_s=cfg.early_s if early else 0.0, peek=board.snapshot,
+                          phase_lock=early)
     return safety, estimator, board, commander
 
 
@@ -99,13 +58,6 @@ def on_grid(records, period: float, tolerance: float = 0.001) -> float:
         step = period + (a.lateness_s if a.lateness_s > period / 2 else 0.0)
         ok += abs((b.t - b.lateness_s) - (a.t - a.lateness_s) - step) < tolerance
     return ok / max(len(records) - 1, 1)
-
-
-def wait_until(predicate, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        time.sleep(0.005)
 
 
 def test_fixed_rate_frames_carry_crc_counter_and_the_safety_command(buses) -> None:
@@ -142,10 +94,13 @@ def test_fixed_rate_frames_carry_crc_counter_and_the_safety_command(buses) -> No
     assert stats["lateness"]["max_ms"] >= stats["lateness"]["mean_ms"] >= 0
 
 
-def test_a_hung_model_disengages_within_one_period(buses) -> None:
+@pytest.mark.parametrize("early", [False, True], ids=["grid", "early-ticks"])
+def test_a_hung_model_disengages_within_one_period(buses, early: bool) -> None:
+    """Also with early ticks: after a tick brought forward the next grid time is up to 30 ms
+    away, and the one-period check keeps the reaction within one period."""
     tx, rx = buses
-    safety, estimator, board, commander = rig(tx)
-    with Feeder(board, estimator) as feeder:
+    safety, estimator, board, commander = rig(tx, early)
+    with Feeder(board, estimator, commander=commander if early else None) as feeder:
         commander.start()
         wait_until(lambda: safety.state is EngageState.ENGAGED)
         time.sleep(0.1)
@@ -168,6 +123,7 @@ def test_a_hung_model_disengages_within_one_period(buses) -> None:
         fault = [t for t in safety.transitions_copy() if t.t == first_off.t]
         assert fault[0].to_state is EngageState.FAULT and "prediction_timeout" in fault[0].reason
     assert len(drain(rx)) == len(records)
+    assert not early or sum(r.trigger == "prediction" for r in records) >= 3  # early ticks ran
 
 
 def test_send_errors_fault_the_bus_and_recovery_follows_a_working_bus(buses) -> None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import time
-import uuid
 from dataclasses import replace
 
 import can
@@ -33,16 +32,6 @@ def good(now: float) -> SafetyInputs:
                          age={"angle": 0.005, "speed": 0.005, "torque": 0.005})
     return SafetyInputs(state=state, driver_torque=0.1, frame_t=now - 0.03,
                         prediction_t=now - 0.04, prediction_angle=math.radians(3.0))
-
-
-@pytest.fixture
-def bus_pair():
-    channel = f"cmdf-{uuid.uuid4().hex[:8]}"
-    tx = can.Bus(interface="virtual", channel=channel)
-    rx = can.Bus(interface="virtual", channel=channel)
-    yield tx, rx
-    tx.shutdown()
-    rx.shutdown()
 
 
 def engaged_commander(bus: can.BusABC, clock) -> tuple[Safety, Commander]:
@@ -73,8 +62,8 @@ def decoded(rx: can.BusABC) -> list[dict]:
     return out
 
 
-def test_an_encode_failure_mid_drive_sends_enable_0_in_that_tick_and_faults(bus_pair):
-    tx, rx = bus_pair
+def test_an_encode_failure_mid_drive_sends_enable_0_in_that_tick_and_faults(buses):
+    tx, rx = buses
     clock = FakeClock()
     safety, commander = engaged_commander(tx, clock)
     decoded(rx)
@@ -102,8 +91,8 @@ def test_an_encode_failure_mid_drive_sends_enable_0_in_that_tick_and_faults(bus_
     assert commander.counts["tick_errors"] == 1
 
 
-def test_an_encoder_that_cannot_build_anything_still_faults_and_never_raises(bus_pair):
-    tx, rx = bus_pair
+def test_an_encoder_that_cannot_build_anything_still_faults_and_never_raises(buses):
+    tx, rx = buses
     clock = FakeClock()
     safety, commander = engaged_commander(tx, clock)
     decoded(rx)
@@ -117,14 +106,14 @@ def test_an_encoder_that_cannot_build_anything_still_faults_and_never_raises(bus
     commander.stop()  # the final ENABLE=0 also fails to build: logged, not raised
 
 
-def test_a_thread_that_dies_is_seen_dead_with_its_reason_and_sends_enable_0(bus_pair):
-    tx, rx = bus_pair
+def test_a_thread_that_dies_is_seen_dead_with_its_reason_and_sends_enable_0(buses):
+    tx, rx = buses
     safety = Safety(load_safety_config(auto_engage=True, recover_hold_s=0.02),
                     DBW.override_torque)
     commander = Commander(tx, DBW, safety, good)
     assert commander.alive()  # not started yet: nothing to supervise
 
-    def fatal(lateness: float = 0.0):
+    def fatal(*args, **kwargs):
         raise SystemExit("interpreter shutting down")  # not an Exception: tick cannot catch it
 
     commander.tick = fatal
@@ -139,8 +128,8 @@ def test_a_thread_that_dies_is_seen_dead_with_its_reason_and_sends_enable_0(bus_
     assert commander.alive()  # stopped on purpose: not a death
 
 
-def test_a_broken_safety_shutdown_still_sends_the_final_enable_0(bus_pair):
-    tx, rx = bus_pair
+def test_a_broken_safety_shutdown_still_sends_the_final_enable_0(buses):
+    tx, rx = buses
     clock = FakeClock()
     safety, commander = engaged_commander(tx, clock)
     decoded(rx)
@@ -153,8 +142,8 @@ def test_a_broken_safety_shutdown_still_sends_the_final_enable_0(bus_pair):
     assert [f["ENABLE"] for f in decoded(rx)] == [0]
 
 
-def test_a_safety_file_whose_angle_the_command_cannot_carry_is_refused_at_start(bus_pair):
-    tx, _ = bus_pair
+def test_a_safety_file_whose_angle_the_command_cannot_carry_is_refused_at_start(buses):
+    tx, _ = buses
     cfg = load_safety_config()
     wide = replace(cfg, limits=replace(cfg.limits, max_angle_deg=5000.0,
                                        model_output_max_deg=6000.0))
@@ -163,16 +152,16 @@ def test_a_safety_file_whose_angle_the_command_cannot_carry_is_refused_at_start(
         Commander(tx, DBW, Safety(wide, 2.0), good)
 
 
-def test_fixed_fields_the_dbc_cannot_carry_are_refused_at_start(bus_pair):
-    tx, _ = bus_pair
+def test_fixed_fields_the_dbc_cannot_carry_are_refused_at_start(buses):
+    tx, _ = buses
     broken = replace(DBW, command=replace(DBW.command, fixed={**DBW.command.fixed,
                                                               "CMD_TYPE": math.nan}))
     with pytest.raises(ConfigError, match="cannot carry the ENABLE=0 command"):
         Commander(tx, broken, Safety(load_safety_config(), 2.0), good)
 
 
-def test_a_tx_guard_refuses_foreign_ids_and_the_commander_sees_a_bus_error(bus_pair):
-    tx, rx = bus_pair
+def test_a_tx_guard_refuses_foreign_ids_and_the_commander_sees_a_bus_error(buses):
+    tx, rx = buses
     clock = FakeClock()
     errors = []
     guard = TxGuard(tx, [(0x123, False)], "test")  # not SteerCmd
@@ -188,8 +177,8 @@ def test_a_tx_guard_refuses_foreign_ids_and_the_commander_sees_a_bus_error(bus_p
     assert guard.channel_info == tx.channel_info  # the rest passes through
 
 
-def test_every_record_reaches_on_sent_and_a_safety_that_cannot_fault_is_survived(bus_pair):
-    tx, rx = bus_pair
+def test_every_record_reaches_on_sent_and_a_safety_that_cannot_fault_is_survived(buses):
+    tx, rx = buses
     clock = FakeClock()
     seen = []
     safety = Safety(load_safety_config(auto_engage=True, recover_hold_s=0.02), 2.0)

@@ -1,4 +1,5 @@
-"""calib/safety.toml loading: every key is required, typed and checked, one line per error."""
+"""calib/safety.toml loading: every key is required (but ``command.early_ms``, which older files
+do not have), typed and checked, one line per error."""
 
 from __future__ import annotations
 
@@ -89,3 +90,21 @@ def test_bicycle_model_numbers() -> None:
     assert lim.max_angle_at(5.0) < 450.0
     assert lim.limit(30.0, 0.0, 0.0, 0.02) == pytest.approx(4.0)
     assert lim.limit(30.0, 0.0, 0.0, -1.0) == 0.0  # time going backwards moves nothing
+
+
+def test_early_ticks_default_to_half_the_period_and_are_bounded(tmp_path: Path) -> None:
+    cfg = load_safety_config(SAFETY)
+    assert cfg.command_early_s is None and cfg.early_s == pytest.approx(0.010)
+    fast = load_safety_config(variant(tmp_path, "period_ms = 20", "period_ms = 10"))
+    assert fast.early_s == pytest.approx(0.005)  # the default follows the period
+    on_grid = load_safety_config(variant(tmp_path, "period_ms = 20", "period_ms = 20\nearly_ms = 0"))
+    assert on_grid.early_s == 0.0
+    some = load_safety_config(variant(tmp_path, "period_ms = 20", "period_ms = 20\nearly_ms = 4"))
+    assert some.early_s == pytest.approx(0.004)
+    for value, message in (("11", r"command.early_ms must be at most half of command.period_ms \(10\)"),
+                           ("-1", r"command.early_ms: expected a number 0..25, got -1"),
+                           ("nan", r"command.early_ms: expected a number 0..25, got nan"),
+                           ("true", r"command.early_ms: expected a number 0..25, got True")):
+        path = variant(tmp_path, "period_ms = 20", f"period_ms = 20\nearly_ms = {value}")
+        with pytest.raises(ConfigError, match=message):
+            load_safety_config(path)

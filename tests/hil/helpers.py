@@ -200,7 +200,9 @@ class CommandLog:
     """The commander's own record of its ticks (the run folder's commands.csv), in order.
 
     ``t``: the CAN clock when the tick read its inputs (before the send); ``t_sent``: after the
-    send; ``lateness``: how late the tick woke after its deadline (s). Every time is Unix-epoch
+    send; ``lateness``: how late the tick woke after it was due (s); ``early``: how far before
+    its grid time it was due (a fresh prediction brought it forward); ``shift``: how far the
+    phase lock moved its grid time from one period after the last. Every time is Unix-epoch
     seconds, as the recorder's kernel receive times are, so a frame on the bus lies in its
     tick's ``[t, t_sent]``.
     """
@@ -211,6 +213,8 @@ class CommandLog:
     enable: np.ndarray
     sent: np.ndarray
     reader_t: np.ndarray  # when the bus reader handed over the newest fact the tick acted on
+    early: np.ndarray
+    shift: np.ndarray
 
     @classmethod
     def read(cls, run_dir: Path) -> CommandLog:
@@ -218,7 +222,8 @@ class CommandLog:
 
         table = read_table(Path(run_dir) / "commands.csv")
         return cls(table["t"], table["t_sent"], table["lateness_ms"] / 1e3,
-                   table["enable"].astype(int), table["sent"].astype(bool), table["reader_t"])
+                   table["enable"].astype(int), table["sent"].astype(bool), table["reader_t"],
+                   table["early_ms"] / 1e3, table["shift_ms"] / 1e3)
 
     @property
     def work(self) -> np.ndarray:
@@ -235,15 +240,22 @@ class CommandLog:
     def grid_bound(self, k: int, period: float) -> float:
         """The longest ``t[k] - t[k-1]`` the commander's own record explains, at any load.
 
-        Tick k starts at most one period plus its own lateness after tick k-1 (absolute
-        deadlines; a late tick restarts the grid from itself); whatever held it up between
-        waking and reading the clock also delays tick k+1 past its deadline by as much, less
-        a period and its own work. So ``t[k] - t[k-1] <= 2 * period + lateness[k] +
-        lateness[k+1] - work[k]``. The last row (stop's ENABLE=0, or the last tick before a
-        kill) has no next tick: the worst lateness of the run stands in for it.
+        Tick k's grid time is one period plus the lock's ``shift[k]`` after tick k-1's (a
+        late tick restarts the grid from itself); tick k-1 began no sooner than ``early[k-1]``
+        before its grid time, and tick k no later than its own lateness after its grid time.
+        Whatever held tick k up between waking and reading the clock also delays tick k+1,
+        which was due at most ``period + shift[k+1] + early[k]`` after tick k began, by as
+        much less its own work. So ``t[k] - t[k-1] <= 2 * period + lateness[k] +
+        lateness[k+1] - work[k] + early[k-1] + early[k] + shift[k] + shift[k+1]``. The last
+        row (stop's ENABLE=0, or the last tick before a kill) has no next tick: the worst
+        lateness and the largest shift of the run stand in for it.
         """
-        after = self.lateness[k + 1] if k + 1 < len(self.t) else float(self.lateness.max())
-        return 2 * period + float(self.lateness[k] + after - self.work[k])
+        if k + 1 < len(self.t):
+            after, next_shift = self.lateness[k + 1], self.shift[k + 1]
+        else:
+            after, next_shift = float(self.lateness.max()), max(float(self.shift.max()), 0.0)
+        return 2 * period + float(self.lateness[k] + after - self.work[k] + self.early[k - 1]
+                                  + self.early[k] + self.shift[k] + next_shift)
 
 
 def transitions(run_dir: Path) -> list[dict]:

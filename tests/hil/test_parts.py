@@ -75,6 +75,9 @@ def test_e2e_peak_between_two_ticks_is_seen_although_a_good_frame_reset_the_run(
                          data=bad, is_extended_id=False))
     feed(good)  # the run is back to 0 before the tick reads it
     assert reader.health().e2e_failure_runs == {}
+    # the commander's one-period check looks without taking: the next tick still sees it
+    assert watch.peek(reader.health().e2e_failure_runs) == (6, 6)
+    assert watch.peek(reader.health().e2e_failure_runs) == (6, 6)
     assert watch.take(reader.health().e2e_failure_runs) == (6, 6)
     # the run peak is reported once per episode; the window still holds the six failures
     assert watch.take(reader.health().e2e_failure_runs) == (0, 6)

@@ -334,8 +334,10 @@ class Ticks:
     """The commander's own record of its ticks (a run folder's commands.csv), in order.
 
     ``t``: the CAN clock when the tick read its inputs (before the send); ``t_sent``: after the
-    send; ``lateness``: how late the tick woke after its deadline (s); ``sent``: the frame went
-    out. The last row is ``Commander.stop``'s final ENABLE=0, not a tick.
+    send; ``lateness``: how late the tick woke after it was due (s); ``sent``: the frame went
+    out; ``early``: how far before its grid time the tick was due (a fresh prediction brought
+    it forward); ``shift``: how far the phase lock moved its grid time from one period after
+    the last. The last row is ``Commander.stop``'s final ENABLE=0, not a tick.
     """
 
     t: list[float]
@@ -343,6 +345,13 @@ class Ticks:
     lateness: list[float]
     sent: list[bool]
     enable: list[int]
+    early: list[float] | None = None  # None: all on the grid
+    shift: list[float] | None = None  # None: the grid never moved
+
+    def __post_init__(self) -> None:
+        for name in ("early", "shift"):  # frozen: set once, here
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, [0.0] * len(self.t))
 
 
 def commander_ticks(run_dir: Path) -> Ticks:
@@ -353,7 +362,9 @@ def commander_ticks(run_dir: Path) -> Ticks:
                                            f"{table.torn} torn"
     return Ticks([float(x) for x in table["t"]], [float(x) for x in table["t_sent"]],
                  [float(x) / 1e3 for x in table["lateness_ms"]],
-                 [bool(x) for x in table["sent"]], [int(x) for x in table["enable"]])
+                 [bool(x) for x in table["sent"]], [int(x) for x in table["enable"]],
+                 [float(x) / 1e3 for x in table["early_ms"]],
+                 [float(x) / 1e3 for x in table["shift_ms"]])
 
 
 def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) -> dict[str, float]:
@@ -362,18 +373,22 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
 
     ``bus_t``: kernel receive times of every command the commander sent, in order (one per
     ``ticks`` row that was sent). Each must lie in its tick's ``[t, t_sent]`` (the kernel
-    stamps the frame inside the send). Tick k starts at most one period plus its own lateness
-    after tick k-1 (absolute deadlines; a late tick restarts the grid from itself); whatever
-    held it up between waking and reading the clock also delays tick k+1 past its deadline,
-    so ``t_k - t_(k-1) <= 2 * period + lateness_k + lateness_(k+1) - (t_sent_k - t_k)``, at
-    any load. The last tick has no tick after it to show its delay between waking and reading
-    the clock, so its gap is bounded by ``period + lateness_k + worst`` (the delay taken as no
-    longer than the worst lateness the commander measured; its send time is not subtracted,
-    since a send that outlasts the stop leaves no later tick to absorb it). The final row
-    (stop's ENABLE=0) has no next tick either: the two delays stop cannot time (waking the
-    thread, joining it) are each taken as no longer than that worst lateness. A commander that
-    went silent without its own lateness showing it (a hung or dead thread, frames the kernel
-    never carried) fails.
+    stamps the frame inside the send). Tick k's grid time is one period plus the lock's
+    ``shift_k`` after tick k-1's (a late tick restarts the grid from itself); tick k-1 began
+    no sooner than ``early_(k-1)`` before its grid time and tick k no later than its own
+    lateness after its grid time; whatever held tick k up between waking and reading the
+    clock also delays tick k+1 (due at most ``period + shift_(k+1) + early_k`` after tick k
+    began), so ``t_k - t_(k-1) <= 2 * period + lateness_k + lateness_(k+1) - (t_sent_k - t_k)
+    + early_(k-1) + early_k + shift_k + shift_(k+1)``, at any load. The last tick has no
+    tick after it to show its delay between waking and reading the clock, so its gap is
+    bounded by ``period + lateness_k + worst + early_(k-1) + shift_k`` (the delay taken as
+    no longer than the worst lateness the commander measured; its send time is not
+    subtracted, since a send that outlasts the stop leaves no later tick to absorb it). The
+    final row (stop's ENABLE=0) has no next tick either: the two delays stop cannot time
+    (waking the thread, joining it) are each taken as no longer than that worst lateness, and
+    the next tick's move as no larger than the largest of the run. A commander that went
+    silent without its own lateness showing it (a hung or dead thread, frames the kernel never
+    carried) fails.
     """
     sent = [k for k, ok in enumerate(ticks.sent) if ok]
     assert len(bus_t) == len(sent), f"{len(bus_t)} commands on the bus, {len(sent)} sent"
@@ -384,17 +399,20 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
             f"[{ticks.t[k]:.6f}, {ticks.t_sent[k]:.6f}]")
     n = len(ticks.t)
     late, worst = ticks.lateness, max(ticks.lateness)
+    early, shift = ticks.early, ticks.shift
     excess = -float("inf")
     for k in range(1, n):
+        moved = early[k - 1] + shift[k]
         if k < n - 2:  # a tick: the tick after it shows what held this one up
             after = late[k + 1]
-            bound = 2 * period + late[k] + after - (ticks.t_sent[k] - ticks.t[k])
+            bound = (2 * period + late[k] + after - (ticks.t_sent[k] - ticks.t[k])
+                     + moved + early[k] + shift[k + 1])
         elif k == n - 2:  # the last tick: no tick after it, so its delay is taken as <= worst
             after = worst
-            bound = period + late[k] + worst
+            bound = period + late[k] + worst + moved
         else:  # stop's final frame
             after = worst
-            bound = 2 * period + 2 * worst
+            bound = 2 * period + 2 * worst + early[k - 1] + max(max(shift), 0.0)
         gap = ticks.t[k] - ticks.t[k - 1]
         excess = max(excess, gap - bound)
         assert gap <= bound + eps, (

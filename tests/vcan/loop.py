@@ -129,11 +129,9 @@ class ClosedLoop:
             "--checkpoint", str(self.model),
             "--engage", "auto", "--kernel-filters", "--out", str(self.run_dir),
             "--safety", str(SAFETY), "--max-late", "2", "--max-gap", "2",
-            # a fixed grid, as the gap check (helpers.check_commander_gaps) bounds it: the
-            # phase lock moves deadlines by up to a quarter period per tick, which in the
-            # starved guest made gaps the fixed-grid bound does not cover; the lock is
-            # tested on the host (tests/control/test_phase_lock.py, tests/hil)
-            "--fixed-phase",
+            # the default scheduling (phase lock, early ticks): the gap check
+            # (helpers.check_commander_gaps) credits each tick's recorded early start and the
+            # lock's recorded move of its grid time
             "--duration", self.lifetime), self.folder)
         self.started = time.monotonic()
 

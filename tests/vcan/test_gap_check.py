@@ -6,6 +6,8 @@ guest and still fail a hung commander; it is checked here on the cases that deci
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from .helpers import Ticks, check_commander_gaps
@@ -66,3 +68,23 @@ def test_a_command_outside_its_tick_fails():
     bus[2] += 0.01
     with pytest.raises(AssertionError, match="command 2 on the bus"):
         check_commander_gaps(bus, ticks, PERIOD)
+
+
+def test_a_gap_after_an_early_tick_is_explained_by_how_early_it_went():
+    # row 2 went out 10 ms before its grid time (a fresh prediction); the gap after it is
+    # longer by as much, and only its recorded early start explains that
+    t = [0.0, 0.02, 0.03, 0.075, 0.095, 0.115, 0.135]
+    ticks = _ticks(t, [0.001] * 7, [0.0] * 7)
+    with pytest.raises(AssertionError, match="before row 3 of 7"):
+        check_commander_gaps(_bus(ticks), ticks, PERIOD)
+    ticks = replace(ticks, early=[0.0, 0.0, 0.010, 0.0, 0.0, 0.0, 0.0])
+    check_commander_gaps(_bus(ticks), ticks, PERIOD)
+
+
+def test_a_gap_the_phase_lock_made_is_explained_by_its_recorded_shift():
+    t = [0.0, 0.02, 0.04, 0.04 + 0.045, 0.105, 0.125, 0.145]
+    ticks = _ticks(t, [0.001] * 7, [0.0] * 7)
+    with pytest.raises(AssertionError, match="before row 3 of 7"):
+        check_commander_gaps(_bus(ticks), ticks, PERIOD)
+    ticks = replace(ticks, shift=[0.0, 0.0, 0.0, 0.005, 0.0, 0.0, 0.0])  # a quarter period
+    check_commander_gaps(_bus(ticks), ticks, PERIOD)

@@ -1,15 +1,20 @@
-"""Frame-to-command latency of the runtime: ONNX Runtime vs torch streaming, the commander's
-phase lock vs a fixed phase, and the full-clip recomputation baseline.
+"""Frame-to-command latency of the runtime: ONNX Runtime vs torch streaming, early ticks vs
+commands on the grid only, the commander's phase lock vs a fixed phase, and the full-clip
+recomputation baseline.
 
 A replayed drive (``invehicle replay DRIVE``: CAN and frames re-timed to now, as a live car)
 feeds ``invehicle run --engage auto`` in another process, over udp_multicast (or --bus),
 with a bus recorder (``invehicle record``) as a third process. Each round replays the same
 drive once per configuration, interleaved, so all see the same machine load:
 
-* ``onnx``: ``--engine onnx`` (no torch in the process), phase-locked commands (the default);
-* ``torch``: ``--engine torch``, the torch streaming predictor, phase-locked;
-* ``torch-fixed``: the same with ``--fixed-phase`` (the grid keeps its phase at start: the
-  command waits 0-20 ms for its tick, as before the lock);
+* ``onnx``: ``--engine onnx`` (no torch in the process), phase-locked commands, a fresh
+  prediction bringing its tick forward by up to half a period (the defaults);
+* ``onnx-grid``: ``onnx`` with every command on the grid (a copy of calib/safety.toml with
+  ``early_ms = 0``): of each pair of frames one waits about 10 ms more for its tick, as
+  before early ticks;
+* ``torch``: ``--engine torch``, the torch streaming predictor, the defaults;
+* ``torch-fixed``: the same with ``--fixed-phase`` and ``early_ms = 0`` (the grid keeps its
+  phase at start: the command waits 0-20 ms for its tick, as before the lock);
 * ``recompute``: torch, the whole network over the last 15-frame clip per frame;
 * ``onnx-10ms``: ``onnx`` with SteerCmd every 10 ms (100 Hz, openpilot's control rate) instead
   of the DBC's 20 ms: a copy of calib/safety.toml with ``period_ms = 10``. Frames come every
@@ -23,7 +28,10 @@ Figures, per configuration, over every commanded frame of every round:
   to the prediction (the same without the wait for the commander's 20 ms grid);
 * model step p50/p99 (``lat_model_ms``);
 * command-period jitter p99: |interval between consecutive SteerCmd frames on the bus - the
-  run's command period (its run.toml)|, from the recorder's kernel receive times;
+  run's command period (its run.toml)|, from the recorder's kernel receive times, and the
+  shortest and longest of those intervals: early ticks make them 10-30 ms by design (every
+  20 ms period still carries one command), so there the commander's own tick lateness (how
+  late each tick went out after it was due) is the scheduling jitter;
 * bus delivery: the recorder's receive time minus the runtime's send time for the same frame;
 * per stage, p50/p99 (frames.csv): receive (capture -> the runtime has the frame), align,
   queue, model, tick wait; and "runtime share": receipt to command (align + queue + model +
@@ -69,14 +77,15 @@ from invehicle.control.limits import load_safety_config
 from invehicle.paths import calib_dir, project_root
 from invehicle.runtime.report import read_table
 
-CONFIGS = {  # label: invehicle run options
+CONFIGS = {  # label: invehicle run options ({safety_...}: a safety file the bench writes)
     "onnx": ("--engine", "onnx"),
+    "onnx-grid": ("--engine", "onnx", "--safety", "{safety_grid}"),
     "torch": ("--engine", "torch"),
-    "torch-fixed": ("--engine", "torch", "--fixed-phase"),
+    "torch-fixed": ("--engine", "torch", "--fixed-phase", "--safety", "{safety_grid}"),
     "recompute": ("--engine", "torch", "--predictor", "recompute"),
     "onnx-10ms": ("--engine", "onnx", "--safety", "{safety_10ms}"),
 }
-FAST_PERIOD_MS = 10  # onnx-10ms's command period
+SAFETY_VARIANTS = {"{safety_grid}": {"early_ms": 0}, "{safety_10ms}": {"period_ms": 10}}
 STAGES = ("receive", "align", "queue", "model", "tick")
 TARGET_P99_MS = 50.0  # one frame period at 20 FPS
 # issue 14's targets on this 2-core machine: capture to command, and receipt to command
@@ -87,16 +96,24 @@ CMD_ID = 0x210
 
 
 
-def fast_safety_file(tmp: Path, period_ms: int = FAST_PERIOD_MS) -> Path:
-    """calib/safety.toml with only ``[command] period_ms`` changed, checked by the loader."""
+def safety_variant(tmp: Path, name: str, period_ms: int | None = None,
+                   early_ms: int | None = None) -> Path:
+    """calib/safety.toml with only ``[command] period_ms`` and/or ``early_ms`` changed, checked
+    by the loader; written to ``tmp/safety-NAME.toml``."""
     text = (calib_dir() / "safety.toml").read_text(encoding="utf-8")
-    text, n = re.subn(r"(?m)^period_ms\s*=\s*\d+", f"period_ms = {period_ms}", text)
-    if n != 1:
-        raise SystemExit(f"{calib_dir() / 'safety.toml'}: expected one period_ms line, found {n}")
-    path = tmp / f"safety-{period_ms}ms.toml"
-    path.write_text(text, encoding="utf-8")
-    if round(load_safety_config(path).command_period_s * 1e3) != period_ms:
-        raise SystemExit(f"{path}: period_ms = {period_ms} did not take")
+    pattern = r"(?m)^period_ms\s*=\s*\d+"
+    line = re.search(pattern, text)
+    if line is None or len(re.findall(pattern, text)) != 1:
+        raise SystemExit(f"{calib_dir() / 'safety.toml'}: expected one period_ms line")
+    new = line.group(0) if period_ms is None else f"period_ms = {period_ms}"
+    if early_ms is not None:
+        new += f"\nearly_ms = {early_ms}"
+    path = tmp / f"safety-{name}.toml"
+    path.write_text(re.sub(pattern, new, text), encoding="utf-8")
+    cfg = load_safety_config(path)
+    if (period_ms is not None and round(cfg.command_period_s * 1e3) != period_ms) or \
+            (early_ms is not None and round(cfg.early_s * 1e3) != early_ms):
+        raise SystemExit(f"{path}: period_ms = {period_ms}, early_ms = {early_ms} did not take")
     return path
 
 
@@ -141,11 +158,12 @@ def one_run(drive: Path, config: str, checkpoint: Path, tmp: Path, realtime: boo
                                       stdout=logs["rec"], stderr=subprocess.STDOUT))
         started = time.perf_counter()
         options = list(CONFIGS[config])
-        if "{safety_10ms}" in options:  # written once per bench, beside the runs
-            safety = tmp / f"safety-{FAST_PERIOD_MS}ms.toml"
-            if not safety.is_file():
-                safety = fast_safety_file(tmp)
-            options[options.index("{safety_10ms}")] = str(safety)
+        for i, option in enumerate(options):  # written once per bench, beside the runs
+            if option in SAFETY_VARIANTS:
+                safety = tmp / f"safety-{option.strip('{}')}.toml"
+                if not safety.is_file():
+                    safety = safety_variant(tmp, option.strip("{}"), **SAFETY_VARIANTS[option])
+                options[i] = str(safety)
         runtime = subprocess.Popen(_cli("run", "--bus", bus, "--camera", camera, "--checkpoint",
                                         str(checkpoint), *options, "--engage",
                                         "auto", "--out", str(run_dir),
@@ -177,6 +195,7 @@ def one_run(drive: Path, config: str, checkpoint: Path, tmp: Path, realtime: boo
 
 def measure(run_dirs: list[Path]) -> dict:
     total, to_pred, model, jitter, delivery, lateness = [], [], [], [], [], []
+    intervals: list[float] = []
     stages: dict[str, list[float]] = {k: [] for k in (*STAGES, "share")}
     procs = []
     for run_dir in run_dirs:
@@ -196,12 +215,15 @@ def measure(run_dirs: list[Path]) -> dict:
         cmds = read_table(run_dir / "commands.csv")
         lateness += list(cmds["lateness_ms"][np.isfinite(cmds["lateness_ms"])])
         bus_t, bus_data = _commands_on_bus(run_dir / "recorder.log")
+        intervals += list(np.diff(bus_t) * 1e3)
         jitter += list(np.abs(np.diff(bus_t) * 1e3 - _period_ms(run_dir)))
         delivery += _delivery(run_dir / "bus.log", bus_t, bus_data)
     return {"frames": len(total), "latency_p50_ms": _p(total, 50),
             "latency_p99_ms": _p(total, 99), "latency_max_ms": _p(total, 100),
             "to_prediction_p99_ms": _p(to_pred, 99), "model_step_p50_ms": _p(model, 50),
             "model_step_p99_ms": _p(model, 99), "command_jitter_p99_ms": _p(jitter, 99),
+            "command_interval_min_ms": _p(intervals, 0),
+            "command_interval_max_ms": _p(intervals, 100),
             "tick_lateness_p99_ms": _p(lateness, 99), "bus_delivery_p50_ms": _p(delivery, 50),
             "bus_delivery_p99_ms": _p(delivery, 99),
             "stages": {k: {"p50_ms": _p(v, 50), "p99_ms": _p(v, 99)} for k, v in stages.items()},
@@ -375,6 +397,8 @@ def report(results: dict, args, probe: dict | None = None) -> None:
             ("model step p50 (ms)", "model_step_p50_ms"),
             ("model step p99 (ms)", "model_step_p99_ms"),
             ("command-period jitter p99 (ms)", "command_jitter_p99_ms"),
+            ("SteerCmd interval min (ms)", "command_interval_min_ms"),
+            ("SteerCmd interval max (ms)", "command_interval_max_ms"),
             ("commander tick lateness p99 (ms)", "tick_lateness_p99_ms"),
             ("bus delivery p50 / p99 (ms)", None))
     names = list(results)
