@@ -42,8 +42,8 @@ Early ticks (``early_s``, half a period in the runtime: ``[command] early_ms`` i
 file): a tick may go out up to ``early_s`` before its grid time, the moment a fresh prediction
 is ready, instead of waiting for the grid. The window lies inside the tick's own period, so
 every period of the grid still carries exactly one command (50 per second at 20 ms), and no
-two commands are less than ``period - early_s`` apart; a tick that did not go out early goes
-out on the grid. With the lock the pattern becomes: one frame of each pair is sent at once
+tick begins less than ``period - early_s`` after the one before; a tick that did not go out
+early goes out on the grid. With the lock the pattern becomes: one frame of each pair is sent at once
 (its tick brought forward by about the margin), the other when its tick's window opens, about
 the margin after it was ready, instead of ``margin_s`` + 10 ms. What the kit sees at 20 ms:
 one SteerCmd in every 20 ms period, consecutive ones 10-30 ms apart (in each 100 ms one pair
@@ -250,7 +250,7 @@ class Commander:
         ready within ``early_s`` before the deadline (its window) makes the tick due at once,
         and one ready before the window opens makes it due when the window opens: the tick
         still belongs to its own period (the window lies inside it), so every period carries
-        exactly one command, and two commands are at least ``period - early_s`` apart. After
+        exactly one command, and no tick begins less than ``period - early_s`` after the last. After
         a tick that went out early the next grid time is up to ``period + early_s`` away, so
         one period after that tick the safety layer is asked, without stepping it, whether
         the car must be let go (:meth:`Safety.would_disengage`); if so the tick is due then,
@@ -266,20 +266,25 @@ class Commander:
                 return None, ""
             if now >= deadline:
                 return deadline, "grid"
-            if early and now >= opens:
+            due = None  # when a fresh prediction makes the tick due
+            if early:
                 self._kick.clear()  # before looking: a note after this wakes the wait below
                 ready = self._fresh_ready()
                 if ready is not None:
-                    self.counts["early_prediction"] += 1
-                    return max(ready, opens), "prediction"
+                    due = max(ready, opens)
+                    if now >= due:
+                        self.counts["early_prediction"] += 1
+                        return due, "prediction"
             if check is not None and now >= check:
-                due, check = check, None
+                at, check = check, None
                 if self._urgent():
                     self.counts["early_check"] += 1
-                    return due, "check"
-            wake = min(t for t in (deadline, check, opens if now < opens else None)
-                       if t is not None)
-            if early and now >= opens:
+                    return at, "check"
+            wake = min(t for t in (deadline, check, due) if t is not None)
+            # Waiting for a prediction, a note wakes the thread at once; with one in hand (its
+            # window not yet open) or on the grid alone, only the time does. One wake per tick,
+            # plus one for a prediction and one for the check: every wake asks for the GIL.
+            if early and due is None:
                 self._kick.wait(wake - now)
             else:
                 self._stop.wait(wake - now)

@@ -400,7 +400,7 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
     n = len(ticks.t)
     late, worst = ticks.lateness, max(ticks.lateness)
     early, shift = ticks.early, ticks.shift
-    excess = -float("inf")
+    excess, tightest = -float("inf"), 0
     for k in range(1, n):
         moved = early[k - 1] + shift[k]
         if k < n - 2:  # a tick: the tick after it shows what held this one up
@@ -414,13 +414,14 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
             after = worst
             bound = 2 * period + 2 * worst + early[k - 1] + max(max(shift), 0.0)
         gap = ticks.t[k] - ticks.t[k - 1]
-        excess = max(excess, gap - bound)
+        if gap - bound > excess:
+            excess, tightest = gap - bound, k
         assert gap <= bound + eps, (
             f"the commander was silent {gap:.3f} s before row {k} of {n}; its own record "
             f"explains {bound:.3f} s (lateness {late[k]:.3f} s, then {after:.3f} s)")
     gaps = [b - a for a, b in zip(bus_t, bus_t[1:], strict=False)]
     return {"max_gap_s": max(gaps) if gaps else 0.0, "max_lateness_s": worst,
-            "margin_s": -excess}
+            "margin_s": -excess, "tightest_row": tightest, "rows": n}
 
 
 _CANTOOLS = re.compile(r"^\((?P<t>[\d.]+)\)\s+\S+\s+(?P<wire>\S+)(?:\s+[RT])?\s+::\s+"
