@@ -15,9 +15,10 @@ import can
 
 from invehicle.bus.codec import FrameEncoder
 from invehicle.control.commander import SentCommand
-from invehicle.control.safety import EngageState, SteerCommand
+from invehicle.control.limits import load_safety_config
+from invehicle.control.safety import EngageState, Safety, SteerCommand
 from invehicle.runtime.latency import CommandMatcher, percentiles
-from invehicle.runtime.pipeline import E2EWatch
+from invehicle.runtime.pipeline import E2EWatch, Runtime
 from invehicle.runtime.report import read_table
 from invehicle.runtime.runfolder import FRAME_COLUMNS, RunFolder
 from invehicle.vehicle.live import VehicleReader
@@ -150,3 +151,36 @@ def test_a_worker_thread_that_raises_is_counted_and_logged(caplog):
     assert fake.counts["thread_died"] == 1
     assert fake._died == {"model": "ZeroDivisionError: a bug"}  # what the supervisor reports
     assert "the model thread died" in caplog.text and "ZeroDivisionError" in caplog.text
+
+
+def test_the_commanders_check_between_ticks_takes_nothing_from_the_next_tick(tmp_path):
+    """Runtime._peek_inputs (the one-period check after an early tick) sees a bus error and
+    the E2E peak as the next tick will, and leaves both for that tick to act on."""
+    bus = can.Bus(interface="virtual", channel=f"peek-{time.monotonic_ns()}")
+    safety = Safety(load_safety_config(auto_engage=True), PROFILE.override_torque)
+    runtime = Runtime(PROFILE, bus, None, None, safety, RunFolder(tmp_path / "run"))
+    try:
+        assert runtime.commander.early_s == safety.config.early_s > 0
+        runtime.reader.subscribe(runtime.e2e.on_verdict)  # as Runtime.start wires it
+        encoder = FrameEncoder(PROFILE.codec())
+        t = time.time()
+        good = encoder.frame("SteerReport1", REPORT, t)
+        runtime.reader.on_message_received(good)
+        bad = bytes([good.data[0] ^ 0x5A]) + bytes(good.data[1:])
+        for k in range(6):
+            runtime.reader.on_message_received(can.Message(
+                timestamp=t + 0.001 + k * 1e-4, arbitration_id=good.arbitration_id, data=bad,
+                is_extended_id=False))
+        runtime.reader.on_message_received(encoder.frame("SteerReport1", REPORT, t + 0.002))
+        runtime.reader.on_error(can.CanError("interface down"))
+        now = time.time()
+        for _ in range(2):  # looking twice changes nothing
+            peeked = runtime._peek_inputs(now)
+            assert peeked.e2e_failure_run == 6 and peeked.bus_error_t == now
+        taken = runtime._inputs(now)  # the tick itself still gets both
+        assert taken.e2e_failure_run == 6 and taken.bus_error_t == now
+        after = runtime._peek_inputs(now + 0.01)  # ... and, having acted, only once
+        assert after.e2e_failure_run == 0 and after.bus_error_t == now
+    finally:
+        runtime.folder.close()
+        bus.shutdown()
