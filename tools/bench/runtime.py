@@ -19,7 +19,8 @@ drive once per configuration, interleaved, so all see the same machine load:
 * ``onnx-10ms``: ``onnx`` with SteerCmd every 10 ms (100 Hz, openpilot's control rate) instead
   of the DBC's 20 ms: a copy of calib/safety.toml with ``period_ms = 10``. Frames come every
   50 ms, which 10 ms divides, so the phase lock can put a tick just after every prediction;
-  on the 20 ms grid one prediction of each pair waits 10 ms more (docs/runtime.md).
+  on the 20 ms grid alone (``onnx-grid``) one prediction of each pair waits 10 ms more, and
+  early ticks take most of that off (docs/runtime.md).
 
 Figures, per configuration, over every commanded frame of every round:
 
