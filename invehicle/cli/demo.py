@@ -226,6 +226,8 @@ def _results(args, bus: str, checkpoint: Path, out: Path, path: dict, wall_s: fl
         "lateral_offset_m": sim.get("lateral_offset_m"), "distance_m": sim.get("distance_m"),
         "engaged_pct": run.get("engaged_pct"), "latency_p50_ms": run.get("latency_p50_ms"),
         "latency_p99_ms": run.get("latency_p99_ms"),
+        "runtime_share_ms": {k: (run.get("latency_ms") or {}).get("share", {}).get(k)
+                             for k in ("p50", "p99")},
         "command_jitter_p99_ms": run.get("command_jitter_p99_ms"),
         "frames_dropped": run.get("frames_dropped"), "e2e_rejections": run.get("e2e_rejections"),
         "kit_rejected": {k: sim.get(k) for k in ("bad_crc", "bad_rc", "timeouts")},
@@ -272,6 +274,9 @@ def report_lines(r: dict) -> list[str]:
         f"max {_m(off.get('max_abs'))} (while the runtime steered)",
         f"  latency           p50 {_ms(r['latency_p50_ms'])}, p99 {_ms(r['latency_p99_ms'])} "
         f"(camera capture to SteerCmd on the bus)",
+        f"  runtime share     p50 {_ms(r['runtime_share_ms']['p50'])}, "
+        f"p99 {_ms(r['runtime_share_ms']['p99'])} (the runtime's receipt of the frame to "
+        f"SteerCmd)",
         f"  frames dropped    {r['frames_dropped']}",
         f"  E2E rejections    {r['e2e_rejections']} (runtime); kit rejected "
         f"{r['kit_rejected']['bad_crc']} bad CRC, {r['kit_rejected']['bad_rc']} bad counter",

@@ -4,8 +4,10 @@ The model thread posts a prediction for the frame captured at ``t`` (CAN clock);
 on its own 50 Hz grid, reads the latest prediction at each tick. :class:`CommandMatcher` is
 told the frame's row *before* the prediction is posted (so no tick can carry it unseen), and
 when a tick's frame goes out it is told which prediction that tick read; it completes the row with
-the command and the send time: ``lat_total_ms`` = send time - capture time, and
-``lat_tick_ms`` = send time - prediction time (the wait for the commander's grid, 0-20 ms).
+the command and the send time: ``lat_total_ms`` = send time - capture time,
+``lat_tick_ms`` = send time - prediction time (the wait for the commander's tick: 0-20 ms on
+a grid of fixed phase, a few ms with early ticks), and ``lat_share_ms`` = send time - the
+camera thread's receipt of the frame (the runtime's own share of the latency).
 
 A prediction replaced by a newer one before any tick read it (the commander stalled, or two
 predictions came within one period) is written with the flag ``superseded`` and no command.
@@ -39,7 +41,7 @@ def percentiles(values: Iterable[float], qs: tuple[float, ...] = (50, 95, 99)) -
 class LatencyStats:
     """The last ``keep`` values of each latency stage (ms), for the summary's percentiles."""
 
-    STAGES = ("receive", "align", "queue", "model", "tick", "total", "to_prediction")
+    STAGES = ("receive", "align", "queue", "model", "tick", "total", "to_prediction", "share")
 
     def __init__(self, keep: int = 20_000) -> None:
         self._lock = threading.Lock()
@@ -106,7 +108,8 @@ class CommandMatcher:
         row.update(cmd_t=t_sent, cmd_enable=cmd.enable, cmd_angle_deg=cmd.angle_deg,
                    cmd_target_deg=cmd.target_deg, engage_state=cmd.state.value,
                    lat_tick_ms=(t_sent - row["t_predicted"]) * 1e3,
-                   lat_total_ms=(t_sent - row["t_frame"]) * 1e3)
+                   lat_total_ms=(t_sent - row["t_frame"]) * 1e3,
+                   lat_share_ms=(t_sent - row["t_received"]) * 1e3)
         self.counts["commanded"] += 1
 
     def _finish(self, row: dict, flag: str | None) -> None:

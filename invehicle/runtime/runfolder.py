@@ -51,7 +51,7 @@ FRAME_COLUMNS = (
     "cmd_t", "cmd_enable", "cmd_angle_deg", "cmd_target_deg", "engage_state",
     "lat_receive_ms", "lat_align_ms", "lat_queue_ms", "lat_model_ms", "lat_to_prediction_ms",
     "lat_tick_ms",
-    "lat_total_ms", "flags",
+    "lat_total_ms", "flags", "lat_share_ms",
 )
 COMMAND_COLUMNS = (
     "t", "t_sent", "enable", "angle_deg", "target_deg", "state", "failed", "lateness_ms",

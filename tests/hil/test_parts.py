@@ -40,7 +40,7 @@ def test_a_frame_belongs_to_the_first_command_that_carried_its_prediction():
     rows = []
     matcher = CommandMatcher(rows.append)
     for t in (100.00, 100.05):
-        matcher.expect(t, {"t_frame": t, "t_predicted": t + 0.008})
+        matcher.expect(t, {"t_frame": t, "t_received": t + 0.005, "t_predicted": t + 0.008})
     matcher.sent(_sent(100.06, ok=False), 100.0601, 100.05)  # a failed send carries nothing
     assert rows == []
     matcher.sent(_sent(100.07), 100.0702, 100.05)
@@ -51,7 +51,8 @@ def test_a_frame_belongs_to_the_first_command_that_carried_its_prediction():
     assert carried["cmd_t"] == 100.0702 and carried["cmd_enable"] is True
     assert math.isclose(carried["lat_total_ms"], 20.2, abs_tol=1e-6)
     assert math.isclose(carried["lat_tick_ms"], 12.2, abs_tol=1e-6)
-    matcher.expect(100.10, {"t_frame": 100.10, "t_predicted": 100.11})
+    assert math.isclose(carried["lat_share_ms"], 15.2, abs_tol=1e-6)  # receipt -> command
+    matcher.expect(100.10, {"t_frame": 100.10, "t_received": 100.105, "t_predicted": 100.11})
     matcher.flush()
     assert rows[-1]["flags"] == "not_commanded"
     assert matcher.counts == {"commanded": 1, "superseded": 1, "not_commanded": 1}
