@@ -43,11 +43,12 @@ file): a tick may go out up to ``early_s`` before its grid time, the moment a fr
 is ready, instead of waiting for the grid. The window lies inside the tick's own period, so
 every period of the grid still carries exactly one command (50 per second at 20 ms), and no
 tick begins less than ``period - early_s`` after the one before; a tick that did not go out
-early goes out on the grid. With the lock the pattern becomes: one frame of each pair is sent at once
-(its tick brought forward by about the margin), the other when its tick's window opens, about
-the margin after it was ready, instead of ``margin_s`` + 10 ms. What the kit sees at 20 ms:
-one SteerCmd in every 20 ms period, consecutive ones 10-30 ms apart (in each 100 ms one pair
-about 10 ms apart and one about 30 ms apart), the same frames, counters and CRCs. The
+early goes out on the grid. With the lock the pattern becomes: one frame of each pair is
+sent at once (its tick brought forward by about the margin), the other when its tick's window
+opens, about the margin after it was ready, instead of ``margin_s`` + 10 ms. What the kit
+sees at 20 ms: one SteerCmd in every 20 ms period, consecutive ones 10-30 ms apart (in each
+100 ms one pair about 10 ms apart and one about 30 ms apart), the same frames, counters and
+CRCs. The
 watchdogs keep their one-period reaction: after a tick that went out early the next grid time
 is up to ``period + early_s`` away, so one period after that tick the commander asks the safety
 layer, without stepping it, whether the car must be let go (:meth:`Safety.would_disengage`,
@@ -74,11 +75,26 @@ from ..errors import ConfigError
 from ..vehicle.profile import VehicleProfile
 from .safety import EngageState, Safety, SafetyInputs, SteerCommand
 
-__all__ = ["SentCommand", "Commander"]
+__all__ = ["TickTiming", "SentCommand", "Commander"]
 
 _CANDIDATES = np.linspace(-0.5, 0.5, 401)  # grid shifts tried by the phase lock, x period
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TickTiming:
+    """When a tick ran against when it was due: ``lateness`` (s after it was due), ``early``
+    (s before its grid time it was due), ``trigger`` (``grid``, ``prediction``, ``check``)
+    and ``shift`` (the phase lock's move of its grid time); :class:`SentCommand` has them."""
+
+    lateness: float = 0.0
+    early: float = 0.0
+    trigger: str = "grid"
+    shift: float = 0.0
+
+
+ON_GRID = TickTiming()
 
 
 @dataclass(frozen=True)
@@ -201,7 +217,7 @@ class Commander:
         except Exception:  # a broken safety object must not cost the car its final ENABLE=0
             log.exception("commander: safety shutdown failed at %.3f", now)
             command = _disabled(now)
-        self._guarded_send(command, now, 0.0)
+        self._guarded_send(command, now)
 
     def alive(self) -> bool:
         """True while the thread runs (or was never started); False once it has ended
@@ -216,7 +232,7 @@ class Commander:
             self.failure = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
             log.critical("commander: thread ended: %s", self.failure, exc_info=True)
             now = self.clock()
-            self._guarded_send(_disabled(now), now, 0.0)
+            self._guarded_send(_disabled(now), now)
 
     def _loop(self) -> None:
         deadline, last, shift = time.monotonic(), None, 0.0
@@ -228,8 +244,7 @@ class Commander:
             # before the inputs are read: a prediction posted after this may or may not be
             # in them, and if it is, the next tick's early start carries nothing new (harmless)
             self._consumed = self._ready[-1] if self._ready else -math.inf
-            self.tick(lateness=max(start - due, 0.0), early=deadline - due, trigger=trigger,
-                      shift=shift)
+            self.tick(TickTiming(max(start - due, 0.0), deadline - due, trigger, shift))
             lateness = start - deadline
             if lateness > self.period / 2:
                 # Too late to keep the grid without two frames nearly back to back: the
@@ -250,8 +265,9 @@ class Commander:
         ready within ``early_s`` before the deadline (its window) makes the tick due at once,
         and one ready before the window opens makes it due when the window opens: the tick
         still belongs to its own period (the window lies inside it), so every period carries
-        exactly one command, and no tick begins less than ``period - early_s`` after the last. After
-        a tick that went out early the next grid time is up to ``period + early_s`` away, so
+        exactly one command, and no tick begins less than ``period - early_s`` after the
+        last. After a tick that went out early the next grid time is up to ``period +
+        early_s`` away, so
         one period after that tick the safety layer is asked, without stepping it, whether
         the car must be let go (:meth:`Safety.would_disengage`); if so the tick is due then,
         and a fault still reaches the bus within one period of the command before it."""
@@ -362,17 +378,12 @@ class Commander:
         waits = np.mod(deadline - self.margin_s - ready, period)[None, :] + shifts[:, None]
         waits += period * (waits < 0)
         waits -= period * (waits >= period)
-        if self.early_s:
-            # a prediction within a tick's window goes out at once: only the time before the
-            # window opens is waited
-            np.maximum(waits - self.early_s, 0.0, out=waits)
+        waits = self._waited(waits)
         # of (nearly) equal phases the nearest: the 100 ms pattern has two equal optima, and
         # hunting between them would move the grid for ever
         cost = waits.mean(axis=1) + 0.02 * np.abs(shifts)
         best = float(shifts[int(np.argmin(cost))])
-        wait = np.mod(deadline + best - ready, period)
-        if self.early_s:
-            wait = np.maximum(wait - self.early_s, 0.0)
+        wait = self._waited(np.mod(deadline + best - ready, period))
         self.phase["wait_ms"] = float(wait.mean() * 1e3)
         slew = self.slew_s if slew is None else slew
         shift = min(max(best, -slew), slew)
@@ -382,18 +393,24 @@ class Commander:
         self.phase["shifted_ms"] += shift * 1e3
         return shift
 
-    def tick(self, lateness: float = 0.0, early: float = 0.0, trigger: str = "grid",
-             shift: float = 0.0) -> SentCommand | None:
+    def _waited(self, until_tick: np.ndarray) -> np.ndarray:
+        """What predictions ``until_tick`` s before their tick wait: with early ticks one
+        within the tick's window goes out at once, so only the time before it opens."""
+        if not self.early_s:
+            return until_tick
+        return np.maximum(until_tick - self.early_s, 0.0)
+
+    def tick(self, timing: TickTiming = ON_GRID) -> SentCommand | None:
         """One period's work: ask the safety layer, encode, send. Public for tests and for
         running without the thread. Returns None when the tick failed (then the safety layer
         is faulted and an ENABLE=0 frame went out if the bus took it)."""
         self.counts["ticks"] += 1
-        self._lateness.append(lateness)
-        self._early.append(early)
+        self._lateness.append(timing.lateness)
+        self._early.append(timing.early)
         now = self.clock()
         try:
             command = self.safety.step(now, self.inputs(now))
-            return self._send(command, now, lateness, early, trigger, shift)
+            return self._send(command, now, timing)
         except Exception as exc:  # a bug upstream or an unencodable command: fail safe
             self.counts["tick_errors"] += 1
             reason = f"tick failed: {type(exc).__name__}: {' '.join(str(exc).split())}"
@@ -402,19 +419,19 @@ class Commander:
                 self.safety.fault(now, reason)
             except Exception:
                 log.exception("commander: could not fault the safety layer")
-            self._guarded_send(_disabled(now), now, lateness, early, trigger, shift)
+            self._guarded_send(_disabled(now), now, timing)
             return None
 
-    def _guarded_send(self, command: SteerCommand, now: float, lateness: float,
-                      early: float = 0.0, trigger: str = "grid", shift: float = 0.0) -> None:
+    def _guarded_send(self, command: SteerCommand, now: float,
+                      timing: TickTiming = ON_GRID) -> None:
         """Send ``command`` (an ENABLE=0 one) and never raise: the last resort of a tick."""
         try:
-            self._send(command, now, lateness, early, trigger, shift)
+            self._send(command, now, timing)
         except Exception:
             log.exception("commander: could not send ENABLE=0 at %.3f", now)
 
-    def _send(self, command: SteerCommand, now: float, lateness: float, early: float = 0.0,
-              trigger: str = "grid", shift: float = 0.0) -> SentCommand:
+    def _send(self, command: SteerCommand, now: float,
+              timing: TickTiming = ON_GRID) -> SentCommand:
         frame = self.encoder.frame(self.spec.message, self.signals(command), timestamp=now)
         try:
             self.bus.send(frame, timeout=self.period / 2)
@@ -429,7 +446,8 @@ class Commander:
                             detail)
             if self.on_bus_error is not None:
                 self.on_bus_error(now, f"send failed: {detail}")
-        record = SentCommand(now, command, frame, sent, lateness, early, trigger, shift)
+        record = SentCommand(now, command, frame, sent, timing.lateness, timing.early,
+                             timing.trigger, timing.shift)
         self.records.append(record)
         if self.on_sent is not None:
             self.on_sent(record)
@@ -438,15 +456,18 @@ class Commander:
     def stats(self) -> dict:
         """Counts, the tick lateness (jitter) in ms (mean, p99, max) and how early the ticks
         went out (ms before their grid times: mean, p99, max)."""
-        late = np.asarray(self._lateness, dtype=float) * 1e3
-        jitter = ({"mean_ms": float(late.mean()), "p99_ms": float(np.percentile(late, 99)),
-                   "max_ms": float(late.max())} if late.size else {})
-        ahead = np.asarray(self._early, dtype=float) * 1e3
-        early = ({"mean_ms": float(ahead.mean()), "p99_ms": float(np.percentile(ahead, 99)),
-                  "max_ms": float(ahead.max())} if ahead.size else {})
         return {**self.counts, "period_ms": self.period * 1e3, "early_ms": self.early_s * 1e3,
-                "lateness": jitter, "early": early,
+                "lateness": _spread_ms(self._lateness), "early": _spread_ms(self._early),
                 **({"phase_lock": dict(self.phase)} if self.phase_lock else {})}
+
+
+def _spread_ms(seconds) -> dict[str, float]:
+    """Mean, p99 and max of ``seconds`` in ms ({} when there are none)."""
+    ms = np.asarray(seconds, dtype=float) * 1e3
+    if not ms.size:
+        return {}
+    return {"mean_ms": float(ms.mean()), "p99_ms": float(np.percentile(ms, 99)),
+            "max_ms": float(ms.max())}
 
 
 def _disabled(now: float) -> SteerCommand:

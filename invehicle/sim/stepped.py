@@ -173,7 +173,7 @@ class SteppedRuntime(Runtime):
     def tick(self, now: float) -> SentCommand | None:
         """One commander period at ``now``."""
         self.now = now
-        return self.commander.tick(lateness=0.0)
+        return self.commander.tick()
 
     def close(self, now: float) -> dict:
         """:meth:`Runtime.stop` without threads to join: the last enable=0 command, rows still

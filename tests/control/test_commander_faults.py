@@ -113,7 +113,7 @@ def test_a_thread_that_dies_is_seen_dead_with_its_reason_and_sends_enable_0(buse
     commander = Commander(tx, DBW, safety, good)
     assert commander.alive()  # not started yet: nothing to supervise
 
-    def fatal(*args, **kwargs):
+    def fatal(timing=None):
         raise SystemExit("interpreter shutting down")  # not an Exception: tick cannot catch it
 
     commander.tick = fatal
