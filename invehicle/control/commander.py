@@ -55,6 +55,28 @@ layer, without stepping it, whether the car must be let go (:meth:`Safety.would_
 on ``peek(now)``, inputs read without consuming anything); if so the tick goes out then. Each
 record says how early its tick was due and why (``early_s``, ``trigger``), and how far the lock
 moved its grid time (``shift_s``), so a record of the ticks bounds every gap between them.
+
+Held ticks (``hold_s``, as ``early_s`` in the runtime: ``[command] hold_ms``): early ticks alone
+still left one frame of each pair waiting now and then. The pair's two frames are half a period
+apart on the grid, so the lock had to put one at its window's opening and the other at its
+grid time, and a few ms of jitter (the camera's frames wander by that much in a loaded
+demo) made one of them wait for the window to open or miss its tick by a hair and wait half
+a period. So a tick that reaches its grid time with nothing fresh, while the camera's rhythm
+(the newest prediction plus the median interval, :meth:`Commander._expected_ready`) says one
+is due within ``hold_s``, waits up to ``hold_s`` for it: trigger ``prediction`` if it comes,
+``hold`` if the hold runs out (then the tick goes out on its own, and that expected time is
+spent: a lost frame holds one tick, not the ones after it). With ``early_s`` and ``hold_s`` at
+half a period every instant is in some tick's reach, and the lock (its cost is
+:meth:`Commander._risk`) puts one frame of each pair 5 ms before its grid time and the other
+5 ms after its own, each with 5 ms of jitter to spare. Still one tick per period of the grid,
+each within ``[grid - early_s, grid + hold_s]``; no tick less than ``period - early_s`` after
+the one before (the grid time after a held tick is kept that far from it, and the move is
+recorded in ``shift_s``). What the kit sees at 20 ms: consecutive SteerCmd frames 10-40 ms
+apart, in each 100 ms about 15, 25, 25, 15 and 20 ms; the same frames, counters and CRCs. The
+one-period check covers holds too: a tick may be up to ``period + early_s + hold_s`` after the
+one before, and one period after that one the safety layer is asked, so a fault found
+during a hold goes out then. The record's ``early_s`` is negative for a held tick (it was due
+that long after its grid time).
 """
 
 from __future__ import annotations
@@ -85,8 +107,9 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class TickTiming:
     """When a tick ran against when it was due: ``lateness`` (s after it was due), ``early``
-    (s before its grid time it was due), ``trigger`` (``grid``, ``prediction``, ``check``)
-    and ``shift`` (the phase lock's move of its grid time); :class:`SentCommand` has them."""
+    (s before its grid time it was due; negative: held after it), ``trigger`` (``grid``,
+    ``prediction``, ``check``, ``hold``) and ``shift`` (the phase lock's move of its grid
+    time); :class:`SentCommand` has them."""
 
     lateness: float = 0.0
     early: float = 0.0
@@ -104,7 +127,9 @@ class SentCommand:
     ``lateness_s``: how far after it was due the tick ran (the commander's jitter): due at
     its grid time, or, brought forward, when its prediction was ready (or the tick's window
     opened) or when the one-period check found a fault. ``early_s``: how far before its grid
-    time it was due (0 on the grid); ``trigger``: ``grid``, ``prediction`` or ``check``;
+    time it was due (0 on the grid, negative for a tick held past its grid time for an
+    expected prediction); ``trigger``: ``grid``, ``prediction``, ``check``, or ``hold`` (held
+    and the prediction did not come);
     ``shift_s``: how far the phase lock moved this tick's grid time from one period after the
     last one (so a record of the ticks bounds every gap between them exactly).
     """
@@ -139,7 +164,7 @@ class Commander:
                  clock: Callable[[], float] = time.time, keep: int = 3000,
                  phase_lock: bool = False, margin_s: float = 0.002,
                  slew_s: float = 0.00025, acquire_s: float | None = None,
-                 early_s: float = 0.0,
+                 early_s: float = 0.0, hold_s: float = 0.0,
                  peek: Callable[[float], SafetyInputs] | None = None) -> None:
         spec = profile.command
         if spec is None or spec.kind != "angle":
@@ -153,15 +178,20 @@ class Commander:
         if not 0.0 <= early_s <= self.period / 2 + 1e-12:
             raise ConfigError(f"commander: early_s must be within 0..{self.period / 2:g} s "
                               f"(half the period), got {early_s!r}")
+        if not 0.0 <= hold_s <= early_s + 1e-12:
+            # held longer, the tick after it could come less than period - early_s later
+            raise ConfigError(f"commander: hold_s must be within 0..early_s ({early_s:g} s), "
+                              f"got {hold_s!r}")
         if early_s and peek is None:
             raise ConfigError("commander: early ticks need peek(now) for the one-period "
                               "fault check")
-        self.early_s, self.peek = early_s, peek
+        self.early_s, self.hold_s, self.peek = early_s, hold_s, peek
         self.on_bus_error, self.on_sent, self.clock = on_bus_error, on_sent, clock
         self.records: deque[SentCommand] = deque(maxlen=keep)
         self.counts = {"ticks": 0, "sent": 0, "send_errors": 0, "missed_periods": 0,
                        "reanchored": 0, "tick_errors": 0, "early_prediction": 0,
-                       "early_check": 0, "peek_errors": 0}
+                       "early_check": 0, "peek_errors": 0, "holds": 0, "held_prediction": 0,
+                       "hold_expired": 0}
         self.failure: str | None = None  # why the thread ended, if it ended on its own
         self._lateness: deque[float] = deque(maxlen=10_000)
         self.phase_lock, self.margin_s, self.slew_s = phase_lock, margin_s, slew_s
@@ -169,8 +199,10 @@ class Commander:
         self._engaged_once = False  # the fast acquisition ends for good at the first engage
         self._ready: deque[float] = deque(maxlen=20)  # monotonic times predictions were ready
         self._consumed = -math.inf  # the newest ready time when the last tick began
+        self._held_for = -math.inf  # the expected ready time the last hold waited for
         self._kick = threading.Event()  # set by note_ready and stop: wakes an early tick
-        self._early: deque[float] = deque(maxlen=10_000)  # how early each tick went out (s)
+        # how early each tick was due (s before its grid time; negative: held after it)
+        self._early: deque[float] = deque(maxlen=10_000)
         self.phase = {"shifts": 0, "shifted_ms": 0.0, "wait_ms": None}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -245,17 +277,29 @@ class Commander:
             # in them, and if it is, the next tick's early start carries nothing new (harmless)
             self._consumed = self._ready[-1] if self._ready else -math.inf
             self.tick(TickTiming(max(start - due, 0.0), deadline - due, trigger, shift))
-            lateness = start - deadline
-            if lateness > self.period / 2:
-                # Too late to keep the grid without two frames nearly back to back: the
-                # missed periods are skipped (counted), and the grid restarts from this tick.
-                self.counts["missed_periods"] += int(lateness // self.period)
-                self.counts["reanchored"] += 1
-                deadline = start + self.period
-            else:
-                deadline += self.period
-            shift = self._phase_shift(deadline, *self._lock_limits()) if self.phase_lock else 0.0
-            deadline += shift
+            deadline, shift = self._advance(deadline, due, start)
+
+    def _advance(self, deadline: float, due: float, start: float) -> tuple[float, float]:
+        """The next tick's grid time, and how far it was moved from one period after this
+        one's (``shift``), after the tick with grid time ``deadline``, due at ``due``, began at
+        ``start``: one period on, moved by the phase lock; restarted from ``start`` if the tick
+        ran more than half a period late; never sooner than ``period - early_s`` after a
+        tick that was held past its grid time began (so no two ticks come closer than that:
+        a hold that ran out and then woke late would otherwise leave less; seen in a demo,
+        5-9 ms after an expired hold that woke 1-5 ms late)."""
+        late = start - max(due, deadline)
+        if late > self.period / 2:
+            # Too late to keep the grid without two frames nearly back to back: the missed
+            # periods are skipped (counted), and the grid restarts from this tick.
+            self.counts["missed_periods"] += int(late // self.period)
+            self.counts["reanchored"] += 1
+            base = start + self.period
+        else:
+            base = deadline + self.period
+        shift = self._phase_shift(base, *self._lock_limits()) if self.phase_lock else 0.0
+        if due > deadline:
+            shift = max(shift, start + self.period - self.early_s - base)
+        return base + shift, shift
 
     def _wait_until_due(self, deadline: float, last: float | None) -> tuple[float | None, str]:
         """Sleep until the next tick is due; returns (when it was due, why), or (None, "")
@@ -263,44 +307,53 @@ class Commander:
 
         On the grid the tick is due at ``deadline``. With ``early_s``, a prediction that is
         ready within ``early_s`` before the deadline (its window) makes the tick due at once,
-        and one ready before the window opens makes it due when the window opens: the tick
-        still belongs to its own period (the window lies inside it), so every period carries
-        exactly one command, and no tick begins less than ``period - early_s`` after the
-        last. After a tick that went out early the next grid time is up to ``period +
-        early_s`` away, so
-        one period after that tick the safety layer is asked, without stepping it, whether
-        the car must be let go (:meth:`Safety.would_disengage`); if so the tick is due then,
-        and a fault still reaches the bus within one period of the command before it."""
-        early = self.early_s
+        and one ready before the window opens makes it due when the window opens. With
+        ``hold_s``, a tick that reaches its deadline with nothing fresh while the camera's
+        rhythm says a prediction is due within ``hold_s`` (:meth:`_expects`) waits up to
+        ``hold_s`` for it (trigger ``prediction`` if it comes, ``hold`` if not). Either way
+        the tick belongs to its own period, so every period carries exactly one command, and
+        no tick begins less than ``period - early_s`` after the last (:meth:`window_opens`,
+        :meth:`_advance`). A tick can be up to ``period + early_s + hold_s`` after the last,
+        so one period after the last tick the safety layer is asked, without stepping it,
+        whether the car must be let go (:meth:`Safety.would_disengage`); if so the tick is due
+        then, and a fault still reaches the bus within one period of the command before it."""
+        watch = bool(self.early_s or self.hold_s)
         opens = self.window_opens(deadline, last)
-        check = last + self.period if early and last is not None else None
-        if check is not None and check >= deadline:
-            check = None
+        final, holding = deadline, False  # the latest the tick may wait; a hold moves it
+        check = last + self.period if watch and last is not None else None
         while True:
             now = time.monotonic()
             if self._stop.is_set():
                 return None, ""
-            if now >= deadline:
-                return deadline, "grid"
-            due = None  # when a fresh prediction makes the tick due
-            if early:
+            ready = None
+            if watch:
                 self._kick.clear()  # before looking: a note after this wakes the wait below
                 ready = self._fresh_ready()
-                if ready is not None:
-                    due = max(ready, opens)
-                    if now >= due:
-                        self.counts["early_prediction"] += 1
-                        return due, "prediction"
-            if check is not None and now >= check:
-                at, check = check, None
+            if not holding and now >= deadline:
+                if ready is not None or not self.hold_s or not self._expects(deadline):
+                    return deadline, "grid"
+                holding, final = True, deadline + self.hold_s
+                self.counts["holds"] += 1
+            due = None  # when a fresh prediction makes the tick due (by the hold's end)
+            if ready is not None and max(ready, opens) <= final:
+                due = max(ready, opens)
+                if now >= due:
+                    self.counts["early_prediction" if due < deadline else "held_prediction"] += 1
+                    return due, "prediction"
+            if holding and now >= final:
+                self.counts["hold_expired"] += 1
+                return final, "hold"
+            if check is not None and check < final and now >= check:
+                at, check = check, check + self.period
                 if self._urgent():
                     self.counts["early_check"] += 1
                     return at, "check"
-            wake = min(t for t in (deadline, check, due) if t is not None)
+            wake = min(t for t in (final, check if check is not None and check < final
+                                   else None, due) if t is not None)
             # Waiting for a prediction, a note wakes the thread at once; with one in hand (its
             # window not yet open) or on the grid alone, only the time does. One wake per tick,
             # plus one for a prediction and one for the check: every wake asks for the GIL.
-            if early and due is None:
+            if watch and due is None:
                 self._kick.wait(wake - now)
             else:
                 self._stop.wait(wake - now)
@@ -318,6 +371,41 @@ class Commander:
         """When the newest prediction became ready, if no tick has begun since."""
         newest = self._ready[-1] if self._ready else None
         return newest if newest is not None and newest > self._consumed else None
+
+    def _expected_ready(self, deadline: float) -> float | None:
+        """When the next prediction should be ready (monotonic s), as seen by the tick due at
+        ``deadline``: the newest one plus the median interval of the last eight (a dropped
+        frame moves that little), one interval further for each time that was overdue by a
+        period or more, or had already held a tick in vain (a lost frame holds one tick, not
+        every tick after it); None without a rhythm of at least one period (a faster one
+        gives every tick its own prediction).
+
+        Projecting from several past frames was tried on the recorded demos' ready times:
+        the frames' intervals wander by a few ms (the plant's rendering, the machine's load),
+        so older frames projected further forward were worse guides than the newest."""
+        recent = np.fromiter(self._ready, dtype=float)[-9:]
+        if recent.size < 3:
+            return None
+        interval = float(np.median(np.diff(recent)))
+        if not self.period <= interval <= 1.0:
+            return None
+        expected = float(recent[-1]) + interval
+        spent = max(deadline - self.period, self._held_for)
+        if expected <= spent:
+            expected += interval * (math.floor((spent - expected) / interval) + 1)
+        return expected
+
+    def _expects(self, deadline: float) -> bool:
+        """Whether the tick due at ``deadline`` should be held for a prediction: the next is
+        expected within ``hold_s`` after the deadline, or is overdue by less than a period
+        (:meth:`_expected_ready`). No margin is taken off the hold: the lock keeps the
+        expected frames mid-span, and for one expected near its end a hold that runs out
+        costs no more than not holding. The expected time is kept: it cannot hold again."""
+        expected = self._expected_ready(deadline)
+        if expected is None or expected > deadline + self.hold_s:
+            return False
+        self._held_for = expected
+        return True
 
     def _urgent(self) -> bool:
         """Whether the safety layer would let go of the car now; a peek that fails counts as
@@ -373,12 +461,16 @@ class Commander:
         period = self.period
         # candidate shifts of the whole grid within the reach, in steps of a quarter slew
         shifts = _CANDIDATES[np.abs(_CANDIDATES) <= reach + 1e-9] * period
-        # each prediction's wait for the unshifted tick, then for every shift, wrapped into
-        # one period with two compares (np.mod on the whole table cost 50 us of a 50 Hz tick)
-        waits = np.mod(deadline - self.margin_s - ready, period)[None, :] + shifts[:, None]
-        waits += period * (waits < 0)
-        waits -= period * (waits >= period)
-        waits = self._waited(waits)
+        # each prediction's time to the unshifted tick, then for every shift, wrapped into
+        # one period with two compares (np.mod on the whole table cost 50 us of a 50 Hz tick);
+        # without holds the margin is taken off here, with them it is _risk's
+        offset = 0.0 if self.hold_s else self.margin_s
+        until = np.mod(deadline - offset - ready, period)[None, :] + shifts[:, None]
+        until += period * (until < 0)
+        until -= period * (until >= period)
+        waits = self._waited(until)
+        if self.hold_s:
+            waits = waits + self._risk(until)
         # of (nearly) equal phases the nearest: the 100 ms pattern has two equal optima, and
         # hunting between them would move the grid for ever
         cost = waits.mean(axis=1) + 0.02 * np.abs(shifts)
@@ -395,10 +487,37 @@ class Commander:
 
     def _waited(self, until_tick: np.ndarray) -> np.ndarray:
         """What predictions ``until_tick`` s before their tick wait: with early ticks one
-        within the tick's window goes out at once, so only the time before it opens."""
+        within the tick's window goes out at once, so only the time before it opens; with
+        holds, one ready up to ``hold_s`` after a grid time (``until_tick`` >= period -
+        hold_s) goes out at once too."""
         if not self.early_s:
             return until_tick
-        return np.maximum(until_tick - self.early_s, 0.0)
+        waits = np.maximum(until_tick - self.early_s, 0.0)
+        if self.hold_s:
+            waits = np.where(until_tick >= self.period - self.hold_s, 0.0, waits)
+        return waits
+
+    def _risk(self, until_tick: np.ndarray) -> np.ndarray:
+        """With holds, how close predictions ``until_tick`` s before a grid time are to an
+        edge of the span around each grid time that goes out at once (from ``early_s`` before
+        it to ``hold_s`` after it): closer than a quarter of the span costs the difference.
+
+        Without this the wait alone would be zero all over the span when ``early_s`` +
+        ``hold_s`` is the whole period, and the lock would rest wherever it was. A frame
+        just past the late edge costs the most in fact (its hold ran out just before it, and
+        the next window opens ``period - early_s`` later), yet margins leaning to that edge
+        did worse on the recorded demos' frames (docs/runtime.md), so the cost is symmetric.
+        On the 20 ms grid with 20 FPS frames the two frames of each 100 ms lie half a period
+        apart, so the cheapest phase puts one 5 ms before its grid time and the other 5 ms
+        after its own: each has 5 ms of jitter to spare on either side, where without holds
+        the two sat on the window's two edges."""
+        period, early, hold = self.period, self.early_s, self.hold_s
+        into = np.where(until_tick <= early, until_tick + hold,
+                        np.where(until_tick >= period - hold,
+                                 until_tick - (period - hold), -1.0))
+        span = early + hold
+        edge = np.where(into < 0, 0.0, np.minimum(into, span - into))
+        return np.maximum(span / 4 - edge, 0.0)
 
     def tick(self, timing: TickTiming = ON_GRID) -> SentCommand | None:
         """One period's work: ask the safety layer, encode, send. Public for tests and for
@@ -454,10 +573,12 @@ class Commander:
         return record
 
     def stats(self) -> dict:
-        """Counts, the tick lateness (jitter) in ms (mean, p99, max) and how early the ticks
-        went out (ms before their grid times: mean, p99, max)."""
+        """Counts, the tick lateness (jitter) in ms (mean, p99, max), how early the ticks were
+        due (ms before their grid times) and how long the held ones were held (ms after)."""
+        early = np.asarray(self._early, dtype=float)
         return {**self.counts, "period_ms": self.period * 1e3, "early_ms": self.early_s * 1e3,
-                "lateness": _spread_ms(self._lateness), "early": _spread_ms(self._early),
+                "hold_ms": self.hold_s * 1e3, "lateness": _spread_ms(self._lateness),
+                "early": _spread_ms(np.maximum(early, 0.0)), "held": _spread_ms(-early[early < 0]),
                 **({"phase_lock": dict(self.phase)} if self.phase_lock else {})}
 
 

@@ -79,6 +79,7 @@ class SafetyConfig:
     command_period_s: float = 0.020
     auto_engage: bool = False
     command_early_s: float | None = None  # None: half the period (see ``early_s``)
+    command_hold_s: float | None = None  # None: as early_s (see ``hold_s``)
 
     @property
     def early_s(self) -> float:
@@ -91,6 +92,18 @@ class SafetyConfig:
         if self.command_early_s is None:
             return self.command_period_s / 2
         return self.command_early_s
+
+    @property
+    def hold_s(self) -> float:
+        """How long past its grid time a tick may wait for a prediction the camera's rhythm
+        says is due (s): ``early_s`` unless the file says otherwise, never more (a longer
+        hold could bring the tick after it closer than ``period - early_s``). With both at
+        half the period every instant is in some tick's reach, and the phase lock can give
+        both frames of each 100 ms 5 ms of jitter to spare on either side (docs/runtime.md).
+        0 sends a tick that found nothing fresh at its grid time."""
+        if self.command_hold_s is None:
+            return self.early_s
+        return self.command_hold_s
 
 
 # TOML table -> key -> (SafetyConfig/SteeringLimits attribute, factor to SI)
@@ -107,11 +120,11 @@ _SCHEMA: dict[str, dict[str, tuple[str, float]]] = {
                "bus_error_hold_ms": ("bus_error_hold_s", 1e-3),
                "recover_hold_ms": ("recover_hold_s", 1e-3)},
     "command": {"period_ms": ("command_period_s", 1e-3), "auto_engage": ("auto_engage", 1.0),
-                "early_ms": ("command_early_s", 1e-3)},
+                "early_ms": ("command_early_s", 1e-3), "hold_ms": ("command_hold_s", 1e-3)},
 }
 # Keys a file may leave out (their SafetyConfig default applies): files written before the
 # key existed keep loading, with the behaviour the key's docstring gives.
-_OPTIONAL = frozenset({"early_ms"})
+_OPTIONAL = frozenset({"early_ms", "hold_ms"})
 # Physical range of every value, in the file's units (inclusive). Why these bounds:
 # steering wheels turn at most ~3 turns lock to lock (540 deg a side; model output a little
 # more), a human hand moves a wheel at up to ~1,000 deg/s, road cars stay below 10 m/s^2 of
@@ -125,7 +138,7 @@ RANGES: dict[str, tuple[float, float]] = {
     "state_ms": (10.0, 1000.0), "camera_ms": (20.0, 1000.0), "prediction_ms": (20.0, 1000.0),
     "e2e_failures": (1, 100), "e2e_window": (2, 1000), "e2e_window_failures": (1, 1000),
     "bus_error_hold_ms": (10.0, 60000.0), "recover_hold_ms": (0.0, 60000.0),
-    "period_ms": (5.0, 50.0), "early_ms": (0.0, 25.0),
+    "period_ms": (5.0, 50.0), "early_ms": (0.0, 25.0), "hold_ms": (0.0, 25.0),
 }
 _LIMIT_KEYS = {"max_angle_deg", "max_rate_deg_s", "max_lateral_accel", "model_output_max_deg",
                "wheelbase_m", "steering_ratio"}
@@ -162,6 +175,11 @@ def load_safety_config(path: str | Path | None = None, **overrides: Any) -> Safe
         # further forward, two commands could be less than half a period apart
         raise ConfigError(f"{where}: command.early_ms must be at most half of "
                           f"command.period_ms ({values['command_period_s'] * 500:g})")
+    hold = values.get("command_hold_s")
+    reach = values["command_period_s"] / 2 if early is None else early
+    if hold is not None and hold > reach + 1e-12:
+        raise ConfigError(f"{where}: command.hold_ms must be at most command.early_ms "
+                          f"({reach * 1e3:g})")
     return SafetyConfig(limits=limits, **values)
 
 

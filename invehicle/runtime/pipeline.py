@@ -163,7 +163,7 @@ class Runtime:
                                    on_bus_error=self.board.note_bus_error,
                                    on_sent=self._on_sent, clock=clock,
                                    phase_lock=phase_lock, early_s=safety.config.early_s,
-                                   peek=self._peek_inputs)
+                                   hold_s=safety.config.hold_s, peek=self._peek_inputs)
         self.counts: Counter = Counter()
         self.scheduling = "normal"  # what the builder was granted (see invehicle/realtime.py)
         self.started: float | None = None

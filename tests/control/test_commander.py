@@ -13,30 +13,14 @@ import pytest
 
 from invehicle.bus.validate import DecodedFrame, FrameValidator
 from invehicle.control.commander import Commander
-from invehicle.control.inputs import InputBoard
-from invehicle.control.limits import load_safety_config
-from invehicle.control.safety import Check, EngageState, Safety
+from invehicle.control.safety import Check, EngageState
 from invehicle.errors import ConfigError
 from invehicle.vehicle.profile import load_profile
-from invehicle.vehicle.state import StateEstimator
 
 sys.path.insert(0, str(Path(__file__).parent))
-from feeder import Feeder, wait_until  # noqa: E402
+from feeder import Feeder, rig, wait_until  # noqa: E402
 
 DBW = load_profile("dbw")
-
-
-def rig(bus: can.BusABC, early: bool = False, **config):
-    """Safety, estimator, board and commander; with ``early``, the runtime's early ticks (a
-    fresh prediction brings its tick forward; the Feeder must then be given the commander)."""
-    cfg = load_safety_config(auto_engage=True, recover_hold_s=0.1, **config)
-    safety = Safety(cfg, DBW.override_torque)
-    estimator = StateEstimator(DBW)
-    board = InputBoard(estimator)
-    commander = Commander(bus, DBW, safety, board.snapshot, on_bus_error=board.note_bus_error,
-                          early_s=cfg.early_s if early else 0.0, peek=board.snapshot,
-                          phase_lock=early)
-    return safety, estimator, board, commander
 
 
 def drain(rx: can.BusABC) -> list[can.Message]:
@@ -94,12 +78,14 @@ def test_fixed_rate_frames_carry_crc_counter_and_the_safety_command(buses) -> No
     assert stats["lateness"]["max_ms"] >= stats["lateness"]["mean_ms"] >= 0
 
 
-@pytest.mark.parametrize("early", [False, True], ids=["grid", "early-ticks"])
-def test_a_hung_model_disengages_within_one_period(buses, early: bool) -> None:
+@pytest.mark.parametrize(("early", "hold"), [(False, False), (True, False), (True, True)],
+                         ids=["grid", "early-ticks", "held-ticks"])
+def test_a_hung_model_disengages_within_one_period(buses, early: bool, hold: bool) -> None:
     """Also with early ticks: after a tick brought forward the next grid time is up to 30 ms
-    away, and the one-period check keeps the reaction within one period."""
+    away, and the one-period check keeps the reaction within one period; and with held
+    ticks, where the tick after the last prediction waits for one that never comes."""
     tx, rx = buses
-    safety, estimator, board, commander = rig(tx, early)
+    safety, estimator, board, commander = rig(tx, early, hold)
     with Feeder(board, estimator, commander=commander if early else None) as feeder:
         commander.start()
         wait_until(lambda: safety.state is EngageState.ENGAGED)
@@ -124,6 +110,7 @@ def test_a_hung_model_disengages_within_one_period(buses, early: bool) -> None:
         assert fault[0].to_state is EngageState.FAULT and "prediction_timeout" in fault[0].reason
     assert len(drain(rx)) == len(records)
     assert not early or sum(r.trigger == "prediction" for r in records) >= 3  # early ticks ran
+    assert hold or commander.counts["holds"] == 0
 
 
 def test_send_errors_fault_the_bus_and_recovery_follows_a_working_bus(buses) -> None:

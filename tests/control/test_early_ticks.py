@@ -22,15 +22,13 @@ import can
 import pytest
 
 from invehicle.control.commander import Commander
-from invehicle.control.inputs import InputBoard
 from invehicle.control.limits import load_safety_config
 from invehicle.control.safety import EngageState, Safety, SafetyInputs
 from invehicle.errors import ConfigError
 from invehicle.vehicle.profile import load_profile
-from invehicle.vehicle.state import StateEstimator
 
 sys.path.insert(0, str(Path(__file__).parent))
-from feeder import Feeder, wait_until  # noqa: E402
+from feeder import Feeder, rig, run_engaged, wait_until  # noqa: E402
 
 DBW = load_profile("dbw")
 FRAME_S = 0.05  # 20 FPS
@@ -122,25 +120,10 @@ def test_early_ticks_need_the_one_period_check_and_at_most_half_a_period():
 
 
 # -- the real thread on a real (virtual) bus ------------------------------------------------
-def _rig(bus: can.BusABC):
-    cfg = load_safety_config(auto_engage=True, recover_hold_s=0.1)
-    safety = Safety(cfg, DBW.override_torque)
-    estimator = StateEstimator(DBW)
-    board = InputBoard(estimator)
-    commander = Commander(bus, DBW, safety, board.snapshot, on_bus_error=board.note_bus_error,
-                          phase_lock=True, early_s=cfg.early_s, peek=board.snapshot)
-    return safety, estimator, board, commander
-
-
 def test_the_thread_sends_predictions_early_one_command_per_period(buses) -> None:
     tx, rx = buses
-    safety, estimator, board, commander = _rig(tx)
-    with Feeder(board, estimator, commander=commander) as feeder:
-        commander.start()
-        wait_until(lambda: safety.state is EngageState.ENGAGED)
-        time.sleep(1.0)
-        commander.stop()
-    records = [r for r in commander.records if r.sent][:-1]  # the last is stop()'s
+    safety, estimator, board, commander = rig(tx, early=True)
+    records, feeder = run_engaged(safety, estimator, board, commander, 1.0)
     counts, period = commander.counts, commander.period
     assert len(list(_drain(rx))) == len(records) + 1
     # every period ticked once or was counted as missed (true under any load)
@@ -165,7 +148,7 @@ def test_the_one_period_check_fires_only_for_a_fault_or_a_disengage(buses) -> No
     yes for a failing check or a disengage request while engaged, no otherwise; a broken peek
     counts as yes. Asking steps nothing."""
     tx, _ = buses
-    safety, estimator, board, commander = _rig(tx)
+    safety, estimator, board, commander = rig(tx, early=True)
     assert not commander._urgent()  # not engaged, no inputs: nothing to let go of
     with Feeder(board, estimator, commander=commander):
         def engaged() -> bool:  # the commander's steps, by hand
@@ -190,7 +173,7 @@ def test_when_a_tick_is_due_after_an_early_one(buses) -> None:
     moment; without one the tick waits for its grid time; a prediction ready before the window
     opens makes it due when the window opens."""
     tx, _ = buses
-    safety, estimator, board, commander = _rig(tx)
+    safety, estimator, board, commander = rig(tx, early=True)
     period, early = commander.period, commander.early_s
     safety.state = EngageState.ENGAGED  # as Safety.step sets it; the peek below fails all checks
     commander.peek = lambda now: SafetyInputs()

@@ -1,5 +1,5 @@
-"""calib/safety.toml loading: every key is required (but ``command.early_ms``, which older files
-do not have), typed and checked, one line per error."""
+"""calib/safety.toml loading: every key is required (but ``command.early_ms`` and
+``command.hold_ms``, which older files do not have), typed and checked, one line per error."""
 
 from __future__ import annotations
 
@@ -101,10 +101,36 @@ def test_early_ticks_default_to_half_the_period_and_are_bounded(tmp_path: Path) 
     assert on_grid.early_s == 0.0
     some = load_safety_config(variant(tmp_path, "period_ms = 20", "period_ms = 20\nearly_ms = 4"))
     assert some.early_s == pytest.approx(0.004)
-    for value, message in (("11", r"command.early_ms must be at most half of command.period_ms \(10\)"),
-                           ("-1", r"command.early_ms: expected a number 0..25, got -1"),
-                           ("nan", r"command.early_ms: expected a number 0..25, got nan"),
-                           ("true", r"command.early_ms: expected a number 0..25, got True")):
-        path = variant(tmp_path, "period_ms = 20", f"period_ms = 20\nearly_ms = {value}")
+    _command_table_fails(tmp_path, (
+        ("early_ms = 11", r"command.early_ms must be at most half of command.period_ms \(10\)"),
+        ("early_ms = -1", r"command.early_ms: expected a number 0..25, got -1"),
+        ("early_ms = nan", r"command.early_ms: expected a number 0..25, got nan"),
+        ("early_ms = true", r"command.early_ms: expected a number 0..25, got True")))
+
+
+def _command_table_fails(tmp_path: Path, cases) -> None:
+    """Each (lines added to [command], one-line error) is refused with that error."""
+    for text, message in cases:
+        path = variant(tmp_path, "period_ms = 20", f"period_ms = 20\n{text}")
         with pytest.raises(ConfigError, match=message):
             load_safety_config(path)
+
+
+def test_holds_default_to_early_ms_and_are_bounded_by_it(tmp_path: Path) -> None:
+    cfg = load_safety_config(SAFETY)
+    assert cfg.command_hold_s is None and cfg.hold_s == cfg.early_s == pytest.approx(0.010)
+    fast = load_safety_config(variant(tmp_path, "period_ms = 20", "period_ms = 10"))
+    assert fast.hold_s == pytest.approx(0.005)  # follows early_ms, which follows the period
+    on_grid = load_safety_config(variant(tmp_path, "period_ms = 20", "period_ms = 20\nearly_ms = 0"))
+    assert on_grid.hold_s == 0.0  # early_ms = 0 still means every command on the grid
+    none = load_safety_config(variant(tmp_path, "period_ms = 20", "period_ms = 20\nhold_ms = 0"))
+    assert none.hold_s == 0.0 and none.early_s == pytest.approx(0.010)
+    some = load_safety_config(variant(tmp_path, "period_ms = 20",
+                                      "period_ms = 20\nearly_ms = 6\nhold_ms = 4"))
+    assert (some.early_s, some.hold_s) == (pytest.approx(0.006), pytest.approx(0.004))
+    _command_table_fails(tmp_path, (
+        ("hold_ms = 11", r"command.hold_ms must be at most command.early_ms \(10\)"),
+        ("early_ms = 4\nhold_ms = 5", r"command.hold_ms must be at most command.early_ms \(4\)"),
+        ("hold_ms = -1", r"command.hold_ms: expected a number 0..25, got -1"),
+        ("hold_ms = nan", r"command.hold_ms: expected a number 0..25, got nan"),
+        ("hold_ms = \"5\"", r"command.hold_ms: expected a number 0..25, got '5'")))

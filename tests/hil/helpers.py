@@ -201,7 +201,8 @@ class CommandLog:
 
     ``t``: the CAN clock when the tick read its inputs (before the send); ``t_sent``: after the
     send; ``lateness``: how late the tick woke after it was due (s); ``early``: how far before
-    its grid time it was due (a fresh prediction brought it forward); ``shift``: how far the
+    its grid time it was due (a fresh prediction brought it forward; negative: held after it
+    for an expected prediction); ``shift``: how far the
     phase lock moved its grid time from one period after the last. Every time is Unix-epoch
     seconds, as the recorder's kernel receive times are, so a frame on the bus lies in its
     tick's ``[t, t_sent]``.
@@ -246,16 +247,22 @@ class CommandLog:
         Whatever held tick k up between waking and reading the clock also delays tick k+1,
         which was due at most ``period + shift[k+1] + early[k]`` after tick k began, by as
         much less its own work. So ``t[k] - t[k-1] <= 2 * period + lateness[k] +
-        lateness[k+1] - work[k] + early[k-1] + early[k] + shift[k] + shift[k+1]``. The last
+        lateness[k+1] - work[k] + early[k-1] + early[k] + shift[k] + shift[k+1]``. A tick held
+        past its grid time (negative ``early``) was due that much later: ``held = max(-early,
+        0)`` of ticks k and k+1 is added and ``early`` counts only where positive. The last
         row (stop's ENABLE=0, or the last tick before a kill) has no next tick: the worst
-        lateness and the largest shift of the run stand in for it.
+        lateness and the largest shift of the run stand in for it, and for its hold the
+        longest a hold can be, half a period.
         """
+        early, held = np.maximum(self.early, 0.0), np.maximum(-self.early, 0.0)
         if k + 1 < len(self.t):
             after, next_shift = self.lateness[k + 1], self.shift[k + 1]
+            next_held = float(held[k + 1])
         else:
             after, next_shift = float(self.lateness.max()), max(float(self.shift.max()), 0.0)
-        return 2 * period + float(self.lateness[k] + after - self.work[k] + self.early[k - 1]
-                                  + self.early[k] + self.shift[k] + next_shift)
+            next_held = period / 2
+        return 2 * period + float(self.lateness[k] + after - self.work[k] + early[k - 1]
+                                  + early[k] + held[k] + self.shift[k] + next_shift + next_held)
 
 
 def transitions(run_dir: Path) -> list[dict]:

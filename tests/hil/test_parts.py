@@ -162,6 +162,7 @@ def test_the_commanders_check_between_ticks_takes_nothing_from_the_next_tick(tmp
     runtime = Runtime(PROFILE, bus, None, None, safety, RunFolder(tmp_path / "run"))
     try:
         assert runtime.commander.early_s == safety.config.early_s > 0
+        assert runtime.commander.hold_s == safety.config.hold_s > 0  # the runtime holds too
         runtime.reader.subscribe(runtime.e2e.on_verdict)  # as Runtime.start wires it
         encoder = FrameEncoder(PROFILE.codec())
         t = time.time()

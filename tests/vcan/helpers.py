@@ -336,8 +336,9 @@ class Ticks:
     ``t``: the CAN clock when the tick read its inputs (before the send); ``t_sent``: after the
     send; ``lateness``: how late the tick woke after it was due (s); ``sent``: the frame went
     out; ``early``: how far before its grid time the tick was due (a fresh prediction brought
-    it forward); ``shift``: how far the phase lock moved its grid time from one period after
-    the last. The last row is ``Commander.stop``'s final ENABLE=0, not a tick.
+    it forward; negative: held after it for an expected prediction); ``shift``: how far the
+    phase lock moved its grid time from one period after the last. The last row is
+    ``Commander.stop``'s final ENABLE=0, not a tick.
     """
 
     t: list[float]
@@ -379,14 +380,18 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
     lateness after its grid time; whatever held tick k up between waking and reading the
     clock also delays tick k+1 (due at most ``period + shift_(k+1) + early_k`` after tick k
     began), so ``t_k - t_(k-1) <= 2 * period + lateness_k + lateness_(k+1) - (t_sent_k - t_k)
-    + early_(k-1) + early_k + shift_k + shift_(k+1)``, at any load. The last tick has no
+    + early_(k-1) + early_k + shift_k + shift_(k+1)``, at any load. A tick held past its grid
+    time (negative ``early``) was due that much later: ``held = max(-early, 0)`` of ticks k
+    and k+1 is added, and ``early`` counts only where positive (``|early_k|`` for tick k).
+    The last tick has no
     tick after it to show its delay between waking and reading the clock, so its gap is
-    bounded by ``period + lateness_k + worst + early_(k-1) + shift_k`` (the delay taken as
+    bounded by ``period + lateness_k + worst + early_(k-1) + shift_k + held_k`` (the delay taken as
     no longer than the worst lateness the commander measured; its send time is not
     subtracted, since a send that outlasts the stop leaves no later tick to absorb it). The
     final row (stop's ENABLE=0) has no next tick either: the two delays stop cannot time
-    (waking the thread, joining it) are each taken as no longer than that worst lateness, and
-    the next tick's move as no larger than the largest of the run. A commander that went
+    (waking the thread, joining it) are each taken as no longer than that worst lateness, the
+    next tick's move as no larger than the largest of the run, and a hold in progress as the
+    longest a hold can be, half a period. A commander that went
     silent without its own lateness showing it (a hung or dead thread, frames the kernel never
     carried) fails.
     """
@@ -399,20 +404,22 @@ def check_commander_gaps(bus_t: Sequence[float], ticks: Ticks, period: float) ->
             f"[{ticks.t[k]:.6f}, {ticks.t_sent[k]:.6f}]")
     n = len(ticks.t)
     late, worst = ticks.lateness, max(ticks.lateness)
-    early, shift = ticks.early, ticks.shift
+    early = [max(e, 0.0) for e in ticks.early]
+    held = [max(-e, 0.0) for e in ticks.early]
+    shift = ticks.shift
     excess, tightest = -float("inf"), 0
     for k in range(1, n):
-        moved = early[k - 1] + shift[k]
+        moved = early[k - 1] + shift[k] + held[k]
         if k < n - 2:  # a tick: the tick after it shows what held this one up
             after = late[k + 1]
             bound = (2 * period + late[k] + after - (ticks.t_sent[k] - ticks.t[k])
-                     + moved + early[k] + shift[k + 1])
+                     + moved + early[k] + shift[k + 1] + held[k + 1])
         elif k == n - 2:  # the last tick: no tick after it, so its delay is taken as <= worst
             after = worst
             bound = period + late[k] + worst + moved
         else:  # stop's final frame
             after = worst
-            bound = 2 * period + 2 * worst + early[k - 1] + max(max(shift), 0.0)
+            bound = 2.5 * period + 2 * worst + early[k - 1] + max(max(shift), 0.0)
         gap = ticks.t[k] - ticks.t[k - 1]
         if gap - bound > excess:
             excess, tightest = gap - bound, k

@@ -88,3 +88,18 @@ def test_a_gap_the_phase_lock_made_is_explained_by_its_recorded_shift():
         check_commander_gaps(_bus(ticks), ticks, PERIOD)
     ticks = replace(ticks, shift=[0.0, 0.0, 0.0, 0.005, 0.0, 0.0, 0.0])  # a quarter period
     check_commander_gaps(_bus(ticks), ticks, PERIOD)
+
+
+def test_a_gap_around_a_held_tick_is_explained_by_how_long_it_was_held():
+    # row 3 was held 8 ms past its grid time for an expected prediction: the gap before it
+    # is longer by as much, and only its recorded hold explains that
+    t = [0.0, 0.02, 0.04, 0.04 + 0.045, 0.105, 0.125, 0.145]
+    ticks = _ticks(t, [0.001] * 7, [0.0] * 7)
+    with pytest.raises(AssertionError, match="before row 3 of 7"):
+        check_commander_gaps(_bus(ticks), ticks, PERIOD)
+    ticks = replace(ticks, early=[0.0, 0.0, 0.0, -0.008, 0.0, 0.0, 0.0])
+    check_commander_gaps(_bus(ticks), ticks, PERIOD)
+    # a hold does not excuse what it does not explain
+    ticks = replace(ticks, early=[0.0, 0.0, 0.0, -0.002, 0.0, 0.0, 0.0])
+    with pytest.raises(AssertionError, match="before row 3 of 7"):
+        check_commander_gaps(_bus(ticks), ticks, PERIOD)

@@ -1,18 +1,20 @@
-"""`make demo`'s latency with early ticks (the default) against commands on the grid only, in
-the closed loop: the plant renders every frame, so the camera side is in the figures, as the
-replay bench (tools/bench/runtime.py) leaves it out.
+"""`make demo`'s latency with the default scheduling (early ticks and holds) against early
+ticks alone and commands on the grid only, in the closed loop: the plant renders every frame,
+so the camera side is in the figures, as the replay bench (tools/bench/runtime.py) leaves it
+out.
 
 Each round runs ``invehicle demo --seed S --duration D`` once per seed and configuration, back
-to back, so both see the same machine load: ``early`` with the defaults, ``grid`` with a copy
-of calib/safety.toml that says ``early_ms = 0``. Figures per configuration, from each run
+to back, so all see the same machine load: ``hold`` with the defaults, ``early`` with a copy
+of calib/safety.toml that says ``hold_ms = 0``, ``grid`` with one that says ``early_ms = 0``. Figures per configuration, from each run
 folder's frames.csv and commands.csv: capture-to-command p50/p99 pooled and per run (how many
 runs under issue 14's 25 ms), the tick wait, the runtime's own share (receipt -> command) pooled
 and per run (how many under 8 ms), the receive stage, the intervals between ticks and the
 autonomy. ``--analyze DIR...`` reads demo folders made before instead of running anything
-(``early`` or ``grid`` between dashes in each name says which configuration it ran).
+(``hold``, ``early`` or ``grid`` between dashes in each name says which configuration it
+ran; folders of the configurations present are compared).
 
     .venv/bin/python tools/bench/demo_ab.py [--rounds 4] [--seeds 1000,1002] [--duration 40]
-        [--out runs/demo-ab] [--json] | --analyze DIR [DIR...]
+        [--configs hold,early,grid] [--out runs/demo-ab] [--json] | --analyze DIR [DIR...]
 """
 
 from __future__ import annotations
@@ -31,22 +33,25 @@ from runtime import safety_variant
 
 from invehicle.runtime.report import read_table
 
-CONFIGS = ("early", "grid")
+CONFIGS = ("hold", "early", "grid")
 TARGETS_P99_MS = {"latency": 25.0, "share": 8.0}  # issue 14's, on this 2-core machine
 
 
-def run_demos(out: Path, rounds: int, seeds: list[int], duration: float) -> list[Path]:
+def run_demos(out: Path, rounds: int, seeds: list[int], duration: float,
+              configs: tuple[str, ...] = CONFIGS) -> list[Path]:
     """Every round: each seed once per configuration, back to back; returns the folders."""
     out.mkdir(parents=True, exist_ok=True)
-    grid_safety = safety_variant(Path(tempfile.mkdtemp(prefix="demo-ab-")), "grid", early_ms=0)
+    tmp = Path(tempfile.mkdtemp(prefix="demo-ab-"))
+    safety = {"hold": None, "early": safety_variant(tmp, "early", hold_ms=0),
+              "grid": safety_variant(tmp, "grid", early_ms=0)}
     folders = []
     for k in range(1, rounds + 1):
         for seed in seeds:
-            for config in CONFIGS:
+            for config in configs:
                 folder = out / f"{config}-{seed}-{k}"
                 if folder.exists():
                     raise SystemExit(f"{folder}: exists (choose another --out)")
-                extra = ["--safety", str(grid_safety)] if config == "grid" else []
+                extra = ["--safety", str(safety[config])] if safety[config] else []
                 cmd = [sys.executable, "-m", "invehicle.cli", "demo", "--seed", str(seed),
                        "--duration", str(duration), "--out", str(folder), *extra]
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=duration + 600)
@@ -122,16 +127,19 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=4)
     parser.add_argument("--seeds", default="1000,1002", help="comma-separated road seeds")
     parser.add_argument("--duration", type=float, default=40.0, help="seconds per demo")
+    parser.add_argument("--configs", default=",".join(CONFIGS),
+                        help=f"comma-separated, two or more of {', '.join(CONFIGS)}")
     parser.add_argument("--out", default="runs/demo-ab", help="where the run folders go")
     parser.add_argument("--analyze", nargs="+", metavar="DIR",
-                        help="only read these demo folders (named early-... or grid-...)")
+                        help="only read these demo folders (named hold-..., early-... or grid-...)")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
     if args.analyze:
         folders = [Path(d) for d in args.analyze]
         for folder in folders:
-            if not (folder / "run" / "frames.csv").is_file():
-                raise SystemExit(f"{folder}: not a demo folder (no run/frames.csv)")
+            for part in ("run/frames.csv", "run/commands.csv", "demo_summary.json"):
+                if not (folder / part).is_file():
+                    raise SystemExit(f"{folder}: not a finished demo folder (no {part})")
     else:
         try:
             seeds = [int(s) for s in args.seeds.split(",") if s]
@@ -140,10 +148,16 @@ def main() -> int:
                              ) from None
         if args.rounds < 1 or not seeds or not args.duration > 0:
             raise SystemExit("--rounds, --seeds and --duration must be positive")
-        folders = run_demos(Path(args.out), args.rounds, seeds, args.duration)
+        configs = tuple(c for c in args.configs.split(",") if c)
+        if len(set(configs)) < 2 or not set(configs) <= set(CONFIGS):
+            raise SystemExit(f"--configs: two or more of {', '.join(CONFIGS)}, got "
+                             f"{args.configs!r}")
+        folders = run_demos(Path(args.out), args.rounds, seeds, args.duration, configs)
     groups = {c: [f for f in folders if c in f.name.split("-")] for c in CONFIGS}
-    if not all(groups.values()):
-        raise SystemExit("need run folders of both configurations (early-..., grid-...)")
+    groups = {c: fs for c, fs in groups.items() if fs}
+    if len(groups) < 2:
+        raise SystemExit("need run folders of two configurations at least (hold-..., "
+                         "early-..., grid-...)")
     report({c: measure(fs) for c, fs in groups.items()}, args.json)
     return 0
 

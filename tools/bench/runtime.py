@@ -8,7 +8,12 @@ with a bus recorder (``invehicle record``) as a third process. Each round replay
 drive once per configuration, interleaved, so all see the same machine load:
 
 * ``onnx``: ``--engine onnx`` (no torch in the process), phase-locked commands, a fresh
-  prediction bringing its tick forward by up to half a period (the defaults);
+  prediction bringing its tick forward by up to half a period, and a tick that finds nothing
+  fresh held up to half a period for a prediction the camera's rhythm says is due (the
+  defaults);
+* ``onnx-nohold``: ``onnx`` without the holds (``hold_ms = 0``; early ticks alone, the
+  defaults until 2026-12-25): the lock puts the two frames of each pair on the two edges of
+  the window, and the frames' jitter makes one of them wait;
 * ``onnx-grid``: ``onnx`` with every command on the grid (a copy of calib/safety.toml with
   ``early_ms = 0``): of each pair of frames one waits about 10 ms more for its tick, as
   before early ticks;
@@ -80,13 +85,15 @@ from invehicle.runtime.report import read_table
 
 CONFIGS = {  # label: invehicle run options ({safety_...}: a safety file the bench writes)
     "onnx": ("--engine", "onnx"),
+    "onnx-nohold": ("--engine", "onnx", "--safety", "{safety_nohold}"),
     "onnx-grid": ("--engine", "onnx", "--safety", "{safety_grid}"),
     "torch": ("--engine", "torch"),
     "torch-fixed": ("--engine", "torch", "--fixed-phase", "--safety", "{safety_grid}"),
     "recompute": ("--engine", "torch", "--predictor", "recompute"),
     "onnx-10ms": ("--engine", "onnx", "--safety", "{safety_10ms}"),
 }
-SAFETY_VARIANTS = {"{safety_grid}": {"early_ms": 0}, "{safety_10ms}": {"period_ms": 10}}
+SAFETY_VARIANTS = {"{safety_grid}": {"early_ms": 0}, "{safety_nohold}": {"hold_ms": 0},
+                   "{safety_10ms}": {"period_ms": 10}}
 STAGES = ("receive", "align", "queue", "model", "tick")
 TARGET_P99_MS = 50.0  # one frame period at 20 FPS
 # issue 14's targets on this 2-core machine: capture to command, and receipt to command
@@ -98,9 +105,9 @@ CMD_ID = 0x210
 
 
 def safety_variant(tmp: Path, name: str, period_ms: int | None = None,
-                   early_ms: int | None = None) -> Path:
-    """calib/safety.toml with only ``[command] period_ms`` and/or ``early_ms`` changed, checked
-    by the loader; written to ``tmp/safety-NAME.toml``."""
+                   early_ms: int | None = None, hold_ms: int | None = None) -> Path:
+    """calib/safety.toml with only ``[command] period_ms``, ``early_ms`` and/or ``hold_ms``
+    changed, checked by the loader; written to ``tmp/safety-NAME.toml``."""
     text = (calib_dir() / "safety.toml").read_text(encoding="utf-8")
     pattern = r"(?m)^period_ms\s*=\s*\d+"
     line = re.search(pattern, text)
@@ -109,12 +116,16 @@ def safety_variant(tmp: Path, name: str, period_ms: int | None = None,
     new = line.group(0) if period_ms is None else f"period_ms = {period_ms}"
     if early_ms is not None:
         new += f"\nearly_ms = {early_ms}"
+    if hold_ms is not None:
+        new += f"\nhold_ms = {hold_ms}"
     path = tmp / f"safety-{name}.toml"
     path.write_text(re.sub(pattern, new, text), encoding="utf-8")
     cfg = load_safety_config(path)
     if (period_ms is not None and round(cfg.command_period_s * 1e3) != period_ms) or \
-            (early_ms is not None and round(cfg.early_s * 1e3) != early_ms):
-        raise SystemExit(f"{path}: period_ms = {period_ms}, early_ms = {early_ms} did not take")
+            (early_ms is not None and round(cfg.early_s * 1e3) != early_ms) or \
+            (hold_ms is not None and round(cfg.hold_s * 1e3) != hold_ms):
+        raise SystemExit(f"{path}: period_ms = {period_ms}, early_ms = {early_ms}, "
+                         f"hold_ms = {hold_ms} did not take")
     return path
 
 
