@@ -4,7 +4,7 @@ so the camera side is in the figures, as the replay bench (tools/bench/runtime.p
 out.
 
 Each round runs ``invehicle demo --seed S --duration D`` once per seed and configuration, back
-to back, so all see the same machine load: ``hold`` with the defaults, ``early`` with a copy
+to back, so all see the same machine load, in the opposite order every other round: ``hold`` with the defaults, ``early`` with a copy
 of calib/safety.toml that says ``hold_ms = 0``, ``grid`` with one that says ``early_ms = 0``. Figures per configuration, from each run
 folder's frames.csv and commands.csv: capture-to-command p50/p99 pooled and per run (how many
 runs under issue 14's 25 ms), the tick wait, the runtime's own share (receipt -> command) pooled
@@ -47,7 +47,9 @@ def run_demos(out: Path, rounds: int, seeds: list[int], duration: float,
     folders = []
     for k in range(1, rounds + 1):
         for seed in seeds:
-            for config in configs:
+            # the order alternates by round: under load, bursts on the camera side struck the
+            # run that came first in its group more often (2026-12-25, docs/runtime.md)
+            for config in (configs if k % 2 else configs[::-1]):
                 folder = out / f"{config}-{seed}-{k}"
                 if folder.exists():
                     raise SystemExit(f"{folder}: exists (choose another --out)")
