@@ -298,7 +298,7 @@ class Commander:
             base = deadline + self.period
         shift = self._phase_shift(base, *self._lock_limits()) if self.phase_lock else 0.0
         if due > deadline:
-            shift = max(shift, start + self.period - self.early_s - base)
+            shift = max(shift, self._spaced_from(start) - base)
         return base + shift, shift
 
     def _wait_until_due(self, deadline: float, last: float | None) -> tuple[float | None, str]:
@@ -334,22 +334,24 @@ class Commander:
                     return deadline, "grid"
                 holding, final = True, deadline + self.hold_s
                 self.counts["holds"] += 1
-            due = None  # when a fresh prediction makes the tick due (by the hold's end)
-            if ready is not None and max(ready, opens) <= final:
-                due = max(ready, opens)
-                if now >= due:
-                    self.counts["early_prediction" if due < deadline else "held_prediction"] += 1
-                    return due, "prediction"
+            # when a fresh prediction makes the tick due (None: none does, by the hold's end)
+            due = None if ready is None else max(ready, opens)
+            if due is not None and due > final:
+                due = None
+            if due is not None and now >= due:
+                self.counts["early_prediction" if due < deadline else "held_prediction"] += 1
+                return due, "prediction"
             if holding and now >= final:
                 self.counts["hold_expired"] += 1
                 return final, "hold"
-            if check is not None and check < final and now >= check:
-                at, check = check, check + self.period
+            pending = check if check is not None and check < final else None
+            if pending is not None and now >= pending:
+                check = pending + self.period
                 if self._urgent():
                     self.counts["early_check"] += 1
-                    return at, "check"
-            wake = min(t for t in (final, check if check is not None and check < final
-                                   else None, due) if t is not None)
+                    return pending, "check"
+                pending = check if check < final else None
+            wake = min(t for t in (final, pending, due) if t is not None)
             # Waiting for a prediction, a note wakes the thread at once; with one in hand (its
             # window not yet open) or on the grid alone, only the time does. One wake per tick,
             # plus one for a prediction and one for the check: every wake asks for the GIL.
@@ -364,8 +366,12 @@ class Commander:
         ``last`` (a late tick does not shorten the gap after it)."""
         opens = deadline - self.early_s
         if last is not None:
-            opens = max(opens, last + self.period - self.early_s)
+            opens = max(opens, self._spaced_from(last))
         return opens
+
+    def _spaced_from(self, last: float) -> float:
+        """The soonest a tick may begin after one that began at ``last``."""
+        return last + self.period - self.early_s
 
     def _fresh_ready(self) -> float | None:
         """When the newest prediction became ready, if no tick has begun since."""

@@ -254,15 +254,17 @@ class CommandLog:
         lateness and the largest shift of the run stand in for it, and for its hold the
         longest a hold can be, half a period.
         """
-        early, held = np.maximum(self.early, 0.0), np.maximum(-self.early, 0.0)
+        e = self.early
         if k + 1 < len(self.t):
             after, next_shift = self.lateness[k + 1], self.shift[k + 1]
-            next_held = float(held[k + 1])
+            next_held = max(-float(e[k + 1]), 0.0)
         else:
             after, next_shift = float(self.lateness.max()), max(float(self.shift.max()), 0.0)
             next_held = period / 2
-        return 2 * period + float(self.lateness[k] + after - self.work[k] + early[k - 1]
-                                  + early[k] + held[k] + self.shift[k] + next_shift + next_held)
+        # early counts where positive, the hold where negative: |early| for tick k itself
+        return 2 * period + float(self.lateness[k] + after - self.work[k]
+                                  + max(float(e[k - 1]), 0.0) + abs(float(e[k]))
+                                  + self.shift[k] + next_shift + next_held)
 
 
 def transitions(run_dir: Path) -> list[dict]:
