@@ -291,3 +291,22 @@ def test_after_a_held_tick_the_next_keeps_half_a_period_from_when_it_began():
         assert cmd._advance(deadline, deadline, deadline + 0.003) == (deadline + period, 0.0)
     finally:
         cmd.bus.shutdown()
+
+
+def test_a_prediction_whose_window_opens_after_the_grid_time_goes_with_the_grid_tick():
+    """With ``early_ms`` under half a period a late tick can push the next window past the
+    next grid time (here: early 4 ms, the last tick 8 ms late, the window opening 4 ms after
+    the grid time). A prediction ready before then does not hold the tick past its grid
+    time: it goes with the grid tick, at the grid time."""
+    clock = SimClock()
+    cmd = _commander(engaged=False, command_early_s=0.004)
+    try:
+        deadline = clock.now + 0.003
+        last = deadline - cmd.period + 0.008
+        assert cmd.window_opens(deadline, last) == pytest.approx(deadline + 0.004)
+        cmd.note_ready(clock.now - 0.0005)
+        with on_sim_clock(cmd, clock):
+            assert cmd._wait_until_due(deadline, last) == (deadline, "grid")
+    finally:
+        cmd.bus.shutdown()
+    assert cmd.counts["early_prediction"] == cmd.counts["holds"] == 0
