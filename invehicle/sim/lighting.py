@@ -110,16 +110,27 @@ def lit(base, level: float, light: Light, haze: float = 0.0) -> tuple[float, flo
     return (min(max(b, 0.0), 255.0), min(max(g, 0.0), 255.0), min(max(r, 0.0), 255.0))
 
 
+_UNIT, _BLACK, _WHITE = (np.array(v) for v in (1.0, 0.0, 255.0))  # 0-d: see project.scalar
+
+
 def lit_many(base: np.ndarray, level, light: Light, haze: np.ndarray) -> list[tuple]:
-    """:func:`lit` for n colours at once: ``base`` (n, 3), ``level`` scalar or (n,), ``haze``
-    (n,); returns n BGR tuples (what OpenCV's drawing functions take)."""
-    level = np.asarray(level, dtype=np.float64).reshape(-1, 1)
+    """:func:`lit` for n colours at once: ``base`` (n, 3) float64, ``level`` a number or
+    (n,), ``haze`` (n,); returns n BGR tuples (what OpenCV's drawing functions take).
+
+    ((base level) tint) (1 - haze) + haze colour haze, element by element, with the rows
+    broadcast against the tint and haze colour rather than indexed into shape, and 0-d
+    constants: the per-call overhead is most of the cost on a frame's few colours."""
+    if type(level) is np.ndarray:
+        level = level.reshape(-1, 1)
     haze = np.asarray(haze, dtype=np.float64).reshape(-1, 1)
-    c = base * level * light.tint[None, :] * (1.0 - haze) + light.haze_colour[None, :] * haze
+    c = base * level
+    c *= light.tint
+    c *= _UNIT - haze
+    c += light.haze_colour * haze
     # np.clip's dispatch costs more than the arithmetic on a frame's few colours; for finite
     # values np.maximum/np.minimum clamp identically, and in place
-    np.maximum(c, 0.0, out=c)
-    np.minimum(c, 255.0, out=c)
+    np.maximum(c, _BLACK, out=c)
+    np.minimum(c, _WHITE, out=c)
     return list(map(tuple, c.tolist()))
 
 

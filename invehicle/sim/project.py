@@ -21,6 +21,19 @@ __all__ = ["NEAR_M", "CameraPose", "PinholeCamera"]
 
 NEAR_M = 0.3  # near clipping distance along the optical axis
 _LIMIT = 20000.0  # pixel coordinates are clamped here before fixed-point conversion
+_F8 = np.dtype(np.float64)
+
+
+def scalar(value: float) -> np.ndarray:
+    """``value`` as a 0-d float64 array, for arithmetic with float64 arrays.
+
+    numpy handles a Python float in an array operation as a "weak" scalar, and the
+    conversion costs about 0.2 us per operation (here, a third of an operation on a few
+    dozen numbers); a 0-d float64 array gives the same float64 result with the same IEEE
+    arithmetic, without it. Only for float64 arrays: with a float32 array a 0-d float64
+    would promote the result to float64.
+    """
+    return np.array(value, dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,10 +46,30 @@ class CameraPose:
     # computed once: every projection of a frame reads them (hundreds of times)
     cos: float = field(init=False, repr=False, compare=False)
     sin: float = field(init=False, repr=False, compare=False)
+    # x, y, cos and sin as 0-d arrays, for the array paths (see :func:`scalar`)
+    arrays: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cos", math.cos(self.yaw))
         object.__setattr__(self, "sin", math.sin(self.yaw))
+        object.__setattr__(self, "arrays", tuple(
+            scalar(v) for v in (self.x, self.y, self.cos, self.sin)))
+
+
+def _is_f8(value) -> bool:
+    """``value`` is a float64 array (0-d constants keep its arithmetic: :func:`scalar`)."""
+    return type(value) is np.ndarray and value.dtype is _F8
+
+
+class _Constants:
+    """The projection's constants, all plain floats or all 0-d float64 arrays."""
+
+    __slots__ = ("fx", "fy", "cx", "cy", "fx_one", "fy_one", "half_near", "unit", "limit",
+                 "neg_limit", "limit_one", "neg_limit_one")
+
+    def __init__(self, **values) -> None:
+        for name in self.__slots__:
+            setattr(self, name, values[name])
 
 
 class PinholeCamera:
@@ -62,6 +95,15 @@ class PinholeCamera:
         self._fx_one, self._fy_one = self.fx * self.ONE, self.fy * self.ONE
         self._centre_one = {nd: c * self.ONE for nd, c in self._centre.items()}
         self._uv_axes = {nd: (nd,) + tuple(range(nd)) for nd in range(1, 5)}
+        # the constants of the projection as plain floats and as 0-d float64 arrays, the
+        # latter for float64 operands (see :func:`scalar`)
+        self._h0, self._cp0, self._sp0 = scalar(self.h), scalar(self.cp), scalar(self.sp)
+        self._kf = _Constants(
+            fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, fx_one=self._fx_one,
+            fy_one=self._fy_one, half_near=NEAR_M * 0.5, unit=1.0, limit=_LIMIT,
+            neg_limit=-_LIMIT, limit_one=_LIMIT * self.ONE, neg_limit_one=-_LIMIT * self.ONE)
+        self._k0 = _Constants(**{name: scalar(getattr(self._kf, name))
+                                 for name in _Constants.__slots__})
 
     def pose_of(self, x: float, y: float, yaw: float) -> CameraPose:
         """The lens pose of a vehicle whose rear axle is at (x, y) heading ``yaw``."""
@@ -90,21 +132,26 @@ class PinholeCamera:
 
         ahead = dx cos + dy sin, right = dx sin - dy cos (-left, exactly: negation is exact),
         zc = down sp + ahead cp, yc = down cp - ahead sp. Written with in-place operations
-        where the shapes allow: the same IEEE operations per element (sums commuted), without
-        the temporaries; this runs a few dozen times per frame, mostly on small arrays, where
-        each allocation shows.
+        where the shapes allow, and with the pose's and camera's constants as 0-d arrays
+        where every operand is float64 (:func:`scalar`): the same IEEE operations per
+        element (sums commuted), without the temporaries and the scalar conversions; this
+        runs a few dozen times per frame, mostly on small arrays, where each shows.
         """
-        dx, dy = x - pose.x, y - pose.y
-        if type(dx) is not np.ndarray or type(dy) is not np.ndarray or dx.shape != dy.shape:
+        if (type(x) is not np.ndarray or type(y) is not np.ndarray or x.shape != y.shape
+                or not x.ndim):
+            dx, dy = x - pose.x, y - pose.y
             right, ahead = dx * pose.sin - dy * pose.cos, dx * pose.cos + dy * pose.sin
         else:
-            ahead = dx * pose.cos
-            t = dy * pose.sin
+            px, py, cos, sin = (pose.arrays if x.dtype is _F8 and y.dtype is _F8
+                                else (pose.x, pose.y, pose.cos, pose.sin))
+            dx, dy = x - px, y - py
+            ahead = dx * cos
+            t = dy * sin
             ahead += t
-            right = dx * pose.sin
-            np.multiply(dy, pose.cos, out=t)
+            right = dx * sin
+            np.multiply(dy, cos, out=t)
             right -= t
-        zc, yc = self.lift(ahead, self.h - z)
+        zc, yc = self.lift(ahead, (self._h0 if _is_f8(z) else self.h) - z)
         return right, yc, zc
 
     def lift(self, ahead: np.ndarray, down) -> tuple[np.ndarray, np.ndarray]:
@@ -114,10 +161,13 @@ class PinholeCamera:
         if type(ahead) is not np.ndarray or (type(down) is np.ndarray
                                              and down.shape != ahead.shape):
             return down * self.sp + ahead * self.cp, down * self.cp - ahead * self.sp
-        zc = ahead * self.cp
-        zc += down * self.sp
-        yc = ahead * self.sp
-        np.subtract(down * self.cp, yc, out=yc)
+        cp, sp = (self._cp0, self._sp0) if ahead.dtype is _F8 else (self.cp, self.sp)
+        # a number below the lens meets plain floats; an array, the constants chosen
+        dcp, dsp = (cp, sp) if _is_f8(down) else (self.cp, self.sp)
+        zc = ahead * cp
+        zc += down * dsp
+        yc = ahead * sp
+        np.subtract(down * dcp, yc, out=yc)
         return zc, yc
 
     def to_pixels(self, xc: np.ndarray, yc: np.ndarray,
@@ -126,24 +176,25 @@ class PinholeCamera:
 
         u = cx + (fx xc) / max(zc, near/2), clamped to +-_LIMIT with np.minimum/np.maximum
         rather than np.clip (several times less overhead on small arrays); in place where the
-        shapes allow, as in :meth:`to_camera`.
+        shapes allow, and with 0-d constants for float64 operands, as in :meth:`to_camera`.
         """
-        inv = np.maximum(zc, NEAR_M * 0.5)
-        np.divide(1.0, inv, out=inv)
+        k = self._k0 if _is_f8(xc) and _is_f8(yc) and _is_f8(zc) else self._kf
+        inv = np.maximum(zc, k.half_near)
+        np.divide(k.unit, inv, out=inv)
         if type(xc) is not np.ndarray or xc.shape != inv.shape or yc.shape != inv.shape:
-            u = np.minimum(np.maximum(self.cx + self.fx * xc * inv, -_LIMIT), _LIMIT)
-            v = np.minimum(np.maximum(self.cy + self.fy * yc * inv, -_LIMIT), _LIMIT)
+            u = np.minimum(np.maximum(k.cx + k.fx * xc * inv, k.neg_limit), k.limit)
+            v = np.minimum(np.maximum(k.cy + k.fy * yc * inv, k.neg_limit), k.limit)
             return u, v
-        u = self.fx * xc
+        u = k.fx * xc
         u *= inv
-        u += self.cx
-        np.maximum(u, -_LIMIT, out=u)
-        np.minimum(u, _LIMIT, out=u)
-        v = self.fy * yc
+        u += k.cx
+        np.maximum(u, k.neg_limit, out=u)
+        np.minimum(u, k.limit, out=u)
+        v = k.fy * yc
         v *= inv
-        v += self.cy
-        np.maximum(v, -_LIMIT, out=v)
-        np.minimum(v, _LIMIT, out=v)
+        v += k.cy
+        np.maximum(v, k.neg_limit, out=v)
+        np.minimum(v, k.limit, out=v)
         return u, v
 
     def to_fixed(self, xc: np.ndarray, yc: np.ndarray, zc: np.ndarray,
@@ -156,25 +207,26 @@ class PinholeCamera:
         directly (through a transposed view); per element these are the same IEEE operations
         in the same order (fx xc, times 1 / max(zc, near/2), plus cx, clamped, times ONE,
         rounded to even, cast; the times ONE folded into the constants, which is exact), so
-        the points are the same. Inputs of different shapes
-        (broadcasting) or of more dimensions take the two-step path.
+        the points are the same. Inputs of different shapes (broadcasting) or of more
+        dimensions take the two-step path.
         """
-        inv = np.maximum(zc, NEAR_M * 0.5)
+        k = self._k0 if _is_f8(xc) and _is_f8(yc) and _is_f8(zc) else self._kf
+        inv = np.maximum(zc, k.half_near)
         shape = inv.shape
         if (type(xc) is not np.ndarray or xc.shape != shape or yc.shape != shape
                 or len(shape) not in self._centre):
             return self.fixed_grid(*self.to_pixels(xc, yc, zc), shift_v)
-        np.divide(1.0, inv, out=inv)
+        np.divide(k.unit, inv, out=inv)
         # scaled by ONE from the start: multiplying by a power of two is exact and commutes
         # with every rounding here (x ONE fx, x inv, + ONE cx, the clamp at ONE _LIMIT), so
         # these are the values of ((fx xc inv + cx) clamped) x ONE, one operation fewer
         uv = np.empty((2,) + shape)
-        np.multiply(xc, self._fx_one, out=uv[0])
-        np.multiply(yc, self._fy_one, out=uv[1])
+        np.multiply(xc, k.fx_one, out=uv[0])
+        np.multiply(yc, k.fy_one, out=uv[1])
         uv *= inv
         uv += self._centre_one[len(shape)]
-        np.maximum(uv, -_LIMIT * self.ONE, out=uv)
-        np.minimum(uv, _LIMIT * self.ONE, out=uv)
+        np.maximum(uv, k.neg_limit_one, out=uv)
+        np.minimum(uv, k.limit_one, out=uv)
         pts = np.empty(shape + (2,), np.int32)
         np.rint(uv, out=pts.transpose(self._uv_axes[len(shape)]), casting="unsafe")
         if shift_v:

@@ -17,7 +17,7 @@ from .arrays import geomspace, linspace
 from .lighting import Light, lit, lit_many
 from .project import NEAR_M, CameraPose, PinholeCamera
 from .scene import Scene
-from .solid import draw_solids, face_normals
+from .solid import draw_solids, face_levels, face_normals
 
 __all__ = ["PropPainter", "Drawable"]
 
@@ -39,6 +39,9 @@ _WIRE_T = np.linspace(0.0, 1.0, 7)  # points along a wire
 _WIRE_SAG = 0.9 * 4.0 * _WIRE_T * (1.0 - _WIRE_T)  # its sag (m) at those points
 _POST_Z = np.array([0.0, 0.6])  # a guard-rail post's foot and top
 _CULL_PX = 4.0  # margin (px) around a prop's drawn bounds before it counts as out of view
+# the kinds of prop, and the arc lengths (m, from the camera) in which their feet are sought
+_WINDOWS = (("trees", -15.0, 190.0), ("bushes", -15.0, 120.0), ("poles", -60.0, _VIEW_M),
+            ("signs", -15.0, 160.0), ("houses", -25.0, _VIEW_M))
 
 
 class PropPainter:
@@ -50,47 +53,68 @@ class PropPainter:
         self._house_looks: dict[int, tuple] = {}  # faces, colours, normals per house
         self._tree_table: _TreeTable | None = None  # built on first use (static per scene)
         self._pole_table: _PoleTable | None = None  # likewise
+        self._sign_table: _SignTable | None = None  # likewise
+        self._bush_table: _BushTable | None = None  # likewise
 
     def collect(self, pose: CameraPose, s_cam: float, light: Light,
                 haze_m: float) -> list[Drawable]:
         """Draw calls for every prop in view, tagged with their depth (m)."""
         out: list[Drawable] = []
-        self._trees(out, pose, s_cam, light, haze_m)
-        self._bushes(out, pose, s_cam, light, haze_m)
-        self._poles(out, pose, s_cam, light, haze_m)
-        self._signs(out, pose, s_cam, light, haze_m)
-        self._houses(out, pose, s_cam, light, haze_m)
+        trees, bushes, poles, signs, houses = self._feet_in_view(pose, s_cam)
+        self._trees(out, trees, pose, light, haze_m)
+        self._bushes(out, bushes, light, haze_m)
+        self._poles(out, poles, pose, light, haze_m)
+        self._signs(out, signs, pose, light, haze_m)
+        self._houses(out, houses, pose, light, haze_m)
         return out
 
-    def _in_view(self, pose: CameraPose, kind: str, s_cam: float, near: float = -15.0,
-                 far: float = _VIEW_M):
-        """(props, indices, depth) of the props of ``kind`` whose foot is in view."""
-        found = self._feet_in_view(pose, kind, s_cam, near, far)
-        return None if found is None else found[:3]
+    def _feet_in_view(self, pose: CameraPose, s_cam: float) -> list[tuple | None]:
+        """Per kind of :data:`_WINDOWS`, the props whose foot is in view: (props, indices,
+        depth, camera x (right), forward distance (``ahead``)), which the callers reuse
+        instead of projecting the feet again; or None.
 
-    def _feet_in_view(self, pose: CameraPose, kind: str, s_cam: float, near: float = -15.0,
-                      far: float = _VIEW_M):
-        """:meth:`_in_view` plus the kept feet's camera x (right) and forward distance
-        (``ahead``), which the callers reuse instead of projecting the feet again."""
-        props = getattr(self.scene, kind)
-        win = props.window(s_cam + near, s_cam + far)
-        if win.start == win.stop:
-            return None
-        cam, cols = self.cam, props.cols
+        The feet of every kind in its window are projected in one step (element-wise, the
+        numbers of one step per kind) and the kept ones split by kind; the per-call overhead
+        of five small projections was most of their cost.
+        """
+        cam = self.cam
+        found: list[tuple | None] = [None] * len(_WINDOWS)
+        spans, xs, ys = [], [], []
+        for k, (kind, near, far) in enumerate(_WINDOWS):
+            props = getattr(self.scene, kind)
+            win = props.window(s_cam + near, s_cam + far)
+            if win.start != win.stop:
+                spans.append((k, props, win.start, win.stop - win.start))
+                xs.append(props.cols["x"][win])
+                ys.append(props.cols["y"][win])
+        if not spans:
+            return found
         # to_camera's arithmetic for ground points (z = 0), without the unused camera y:
         # zc as PinholeCamera.lift computes it (ahead cp, plus (h - 0) sp)
-        dx, dy = cols["x"][win] - pose.x, cols["y"][win] - pose.y
+        dx = (np.concatenate(xs) if len(xs) > 1 else xs[0]) - pose.x
+        dy = (np.concatenate(ys) if len(ys) > 1 else ys[0]) - pose.y
         ahead = dx * pose.cos + dy * pose.sin
         xc = dx * pose.sin - dy * pose.cos
         zc = ahead * cam.cp
         zc += (cam.h - 0.0) * cam.sp
         u = cam.cx + cam.fx * xc / np.maximum(zc, 1e-3)
         keep = (zc > 1.0) & (u > -0.6 * cam.width) & (u < 1.6 * cam.width)
-        idx = keep.nonzero()[0]
-        if not len(idx):  # none in view: the callers' array work on nothing is skipped
-            return None
-        idx += win.start
-        return props, idx, zc[keep], xc[keep], ahead[keep]
+        sel = keep.nonzero()[0]
+        if not len(sel):
+            return found
+        depth, right, ahead = zc[sel], xc[sel], ahead[sel]
+        at, ends = 0, []
+        for _, _, _, n in spans:
+            at += n
+            ends.append(at)
+        cuts = np.searchsorted(sel, ends).tolist()  # where each kind's kept rows end
+        first, at = 0, 0
+        for (k, props, start, n), last in zip(spans, cuts, strict=True):
+            if last > first:  # none in view: the callers' array work on nothing is skipped
+                found[k] = (props, sel[first:last] + (start - at), depth[first:last],
+                            right[first:last], ahead[first:last])
+            first, at = last, at + n
+        return found
 
     def _stand(self, right: np.ndarray, ahead: np.ndarray,
                heights: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -103,36 +127,29 @@ class PropPainter:
         u, v = cam.to_pixels(right[:, None], yc, zc)  # (n, 1) broadcasts over the heights
         return u, v, zc
 
-    def _column(self, pose: CameraPose, x: float, y: float, zs) -> tuple[np.ndarray, ...]:
-        """Pixel u, v of points at heights ``zs`` above a ground point, and its depth."""
-        xc, yc, zc = self.cam.to_camera(pose, np.full(len(zs), x), np.full(len(zs), y),
-                                        np.asarray(zs, dtype=np.float64))
-        u, v = self.cam.to_pixels(xc, yc, zc)
-        return u, v, zc
-
     # --- trees and bushes ------------------------------------------------------------------
-    def _trees(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
-        found = self._feet_in_view(pose, "trees", s_cam, far=190.0)
+    def _trees(self, out, found, pose, light: Light, haze_m: float) -> None:
         if found is None:
             return
         _, idx, depth, right, ahead = found
-        n = len(idx)
         table = self._tree_table
         if table is None:
             table = self._tree_table = _TreeTable(self.scene)
-        conifer, r = table.conifer[idx], table.crown_r[idx]
+        conifer = table.conifer[idx]
         u, v, _ = self._stand(right, ahead, table.heights[idx])
         scale = self.cam.fx / depth
-        shown = self._trees_shown(u, v, r * scale, conifer, scale)
+        rp = table.crown_r[idx] * scale
+        half_w = np.maximum(0.5, 0.35 * scale * np.where(conifer, 1.6, 1.0)) / 2  # trunk
+        shown = self._trees_shown(u, rp, half_w)
         if shown is not None:  # trees wholly outside the image draw nothing: left out
-            idx, depth, conifer, r, u, v, scale = (a[shown] for a in (idx, depth, conifer, r,
-                                                                      u, v, scale))
-            n = len(idx)
-            if not n:
+            idx, depth, conifer, rp, half_w, u, v = (
+                a[shown] for a in (idx, depth, conifer, rp, half_w, u, v))
+            if not len(idx):
                 return
+        n = len(idx)
         lo = light.ambient * 0.7 + light.sun * 0.25
         hi = light.ambient * 0.9 + light.sun * 0.75
-        haze = 1.0 - np.exp(-depth / haze_m)
+        haze = 1.0 - np.exp(depth / -haze_m)  # -(d / h) is d / -h, exactly
         # dark crown, bright crown and trunk in one lit_many call (rows: the same arithmetic)
         base = np.empty((3 * n, 3))
         base[:n] = base[n:2 * n] = table.green[idx]
@@ -140,52 +157,49 @@ class PropPainter:
         level = np.repeat(np.array([lo, hi, lo]), n)
         colours = lit_many(base, level, light, np.concatenate([haze, haze, haze]))
         sun_side = -1.0 if math.sin(light.sun_az - pose.yaw) > 0 else 1.0
-        shapes = _tree_shapes(u, v, r * scale, conifer, scale, sun_side)
+        shapes = _tree_shapes(u, v, rp, half_w, conifer, sun_side)
         out.extend(zip(depth.tolist(), map(_tree_draw, shapes, colours[:n], colours[n:2 * n],
                                            colours[2 * n:]), strict=True))
 
-    def _trees_shown(self, u: np.ndarray, v: np.ndarray, rp: np.ndarray, conifer: np.ndarray,
-                     scale: np.ndarray) -> np.ndarray | None:
-        """Which trees can touch the image (None: all of them), from the bounds of what
-        :func:`_tree_draw` draws: the trunk (foot u0 +- w/2, rows v0..v1), the crown disc
-        and its clumps (all within rp of the crown centre u0, v2: every clump's offset plus
-        radius is at most one crown radius) or the conifer's triangles (tip u2, v2, base
-        u0 +- rp at v1). A tree whose bounds, widened by _CULL_PX for the anti-aliased
-        edges and the fixed-point rounding, miss the image draws no pixel, so leaving it
-        out changes nothing; the others are computed exactly as before (row by row)."""
-        cam = self.cam
-        w = np.maximum(0.5, 0.35 * scale * np.where(conifer, 1.6, 1.0))  # as _tree_shapes
-        reach = np.maximum(rp, w / 2)
-        u0, v0, v1, u2, v2 = u[:, 0], v[:, 0], v[:, 1], u[:, 2], v[:, 2]
+    def _trees_shown(self, u: np.ndarray, rp: np.ndarray,
+                     half_w: np.ndarray) -> np.ndarray | None:
+        """Which trees can touch the image (None: all of them), from the columns of what
+        :func:`_tree_draw` draws: the trunk (foot u0 +- w/2), the crown disc and its clumps
+        (all within rp of the crown centre u0: every clump's offset plus radius is at most
+        one crown radius) or the conifer's triangles (tip u2, base u0 +- rp). A tree whose
+        columns, widened by _CULL_PX for the anti-aliased edges and the fixed-point
+        rounding, miss the image draws no pixel, so leaving it out changes nothing; the
+        others are computed exactly as before (row by row). Only columns are tested: a tree
+        wholly above or below the image (which a tree seldom is) is drawn, and draws
+        nothing, which changes nothing either."""
+        reach = np.maximum(rp, half_w)
+        u0, u2 = u[:, 0], u[:, 2]
         m = _CULL_PX
-        shown = ((np.maximum(u0 + reach, u2) > -m) & (np.minimum(u0 - reach, u2) < cam.width + m)
-                 & (np.maximum(np.maximum(v0, v1), v2 + rp) > -m)
-                 & (np.minimum(np.minimum(v1, v2 - rp), v0) < cam.height + m))
+        shown = ((np.maximum(u0 + reach, u2) > -m)
+                 & (np.minimum(u0 - reach, u2) < self.cam.width + m))
         return None if shown.all() else shown
 
-    def _bushes(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
-        found = self._feet_in_view(pose, "bushes", s_cam, far=120.0)
+    def _bushes(self, out, found, light: Light, haze_m: float) -> None:
         if found is None:
             return
-        b, idx, depth, right, ahead = found
-        cam = self.cam
-        zc, yc = cam.lift(ahead, cam.h - b["r"][idx] * 0.55)  # the bush's centre
-        u, v = cam.to_pixels(right, yc, zc)
-        sh = b["shade"][idx][:, None]
-        green = np.array([30.0, 80.0, 60.0]) + sh * np.array([30.0, 40.0, 30.0])
-        colours = lit_many(green, light.ambient * 0.8 + light.sun * 0.45, light,
-                           1.0 - np.exp(-depth / haze_m))
-        rad = b["r"][idx] * self.cam.fx / depth
-        # every bush's fixed-point centre and axes at once (as _pt/int one by one would give)
-        cu, cv = np.rint(u * _ONE).astype(int).tolist(), np.rint(v * _ONE).astype(int).tolist()
-        a0, a1 = (rad * _ONE).astype(int).tolist(), (rad * 0.6 * _ONE).astype(int).tolist()
-        centres, axes = zip(cu, cv, strict=True), zip(a0, a1, strict=True)
+        _, idx, depth, right, ahead = found
+        cam, table = self.cam, self._bush_table
+        if table is None:
+            table = self._bush_table = _BushTable(self.scene, cam)
+        zc, yc = cam.lift(ahead, table.centre_down[idx])  # the bush's centre
+        # its fixed-point centre: rint(u * ONE), rint(v * ONE) of to_pixels, in one step
+        centres = map(tuple, cam.to_fixed(right, yc, zc).tolist())
+        colours = lit_many(table.green[idx], light.ambient * 0.8 + light.sun * 0.45, light,
+                           1.0 - np.exp(depth / -haze_m))  # -(d / h) is d / -h, exactly
+        # the ellipse's axes: int(rad * ONE) and int(rad * 0.6 * ONE), as one product each
+        # (ONE is a power of two: rad * 0.6 * ONE is rad * (0.6 * ONE), exactly)
+        rad = table.r[idx] * cam.fx / depth
+        axes = map(tuple, (rad[:, None] * _BUSH_AXES).astype(int).tolist())
         out.extend(zip(depth.tolist(), map(_bush_draw, centres, axes, colours), strict=True))
 
     # --- poles and wires -------------------------------------------------------------------
-    def _poles(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+    def _poles(self, out, found, pose, light: Light, haze_m: float) -> None:
         """Poles, cross-arms and three sagging wires to the next pole, projected together."""
-        found = self._feet_in_view(pose, "poles", s_cam, near=-60.0)
         if found is None:
             return
         p, idx, depth, right, ahead = found
@@ -218,31 +232,38 @@ class PropPainter:
                                             wire_c)))
 
     # --- signs -----------------------------------------------------------------------------
-    def _signs(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
-        found = self._in_view(pose, "signs", s_cam, far=160.0)
+    def _signs(self, out, found, pose, light: Light, haze_m: float) -> None:
+        """Signs in view: the post's foot and top and the plate's corners of all of them
+        projected in one step each (the arithmetic of one sign at a time, element by
+        element; a plate reaching behind the near plane is clipped on its own, as
+        :meth:`PinholeCamera.polygon` does), then one draw call per sign."""
         if found is None:
             return
-        g, idx, depth = found
-        for i, z in zip(idx, depth, strict=True):
-            out.append((float(z), self._sign_fn(pose, g, int(i), float(z), light, haze_m)))
-
-    def _sign_fn(self, pose, g, i: int, z: float, light: Light, haze_m: float):
-        cam, road = self.cam, self.scene.geometry
-        haze = 1.0 - math.exp(-z / haze_m)
-        kind = int(g["colour"][i])
+        _, idx, depth, _, _ = found
+        table = self._sign_table
+        if table is None:
+            table = self._sign_table = _SignTable(self.scene)
+        cam = self.cam
+        xc, yc, zc = cam.to_camera(pose, table.post_x[idx], table.post_y[idx],
+                                   table.post_z[idx])
+        u, v = cam.to_pixels(xc, yc, zc)
+        px, py, pz = table.plate_x[idx], table.plate_y[idx], table.plate_z[idx]
+        xc, yc, zc = cam.to_camera(pose, px, py, pz)
+        whole = (zc.min(axis=1) >= NEAR_M).tolist()
+        pix = cam.to_fixed(xc, yc, zc)  # the rows not wholly in front are not used
         level = light.ambient + light.sun * 0.5
+        for k, (i, z) in enumerate(zip(idx.tolist(), depth.tolist(), strict=True)):
+            poly = pix[k] if whole[k] else cam.polygon(pose, px[k], py[k], pz[k])
+            out.append((z, self._sign_fn(int(table.kind[i]), u[k], v[k], poly, z, level, light,
+                                         haze_m)))
+
+    def _sign_fn(self, kind: int, u: np.ndarray, v: np.ndarray, poly: np.ndarray | None,
+                 z: float, level: float, light: Light, haze_m: float):
+        """Draw call for one sign: ``u``, ``v`` its post's foot and top, ``poly`` its plate."""
+        haze = 1.0 - math.exp(-z / haze_m)
         plate = lit(_SIGNS[kind], level * 1.1, light, haze)
         post = lit((150, 150, 150), level, light, haze)
-        s, d, w, h, ph = (g[k][i] for k in ("s", "d", "w", "h", "post_h"))
-        u, v, _ = self._column(pose, g["x"][i], g["y"][i], [0.0, ph])
-        lat = np.array([-w / 2, w / 2, w / 2, -w / 2])
-        hz = np.array([ph, ph, ph + h, ph + h])
-        if kind == 2:  # yellow warning diamond
-            lat = np.array([0.0, w / 2, 0.0, -w / 2])
-            hz = np.array([ph, ph + h / 2, ph + h, ph + h / 2])
-        px, py = road.to_world(np.full(4, s), d + lat)
-        poly = cam.polygon(pose, px, py, hz)
-        pw = max(0.5, 0.08 * cam.fx / z)
+        pw = max(0.5, 0.08 * self.cam.fx / z)
 
         def draw(img: np.ndarray) -> None:
             cv2.rectangle(img, _pt(u[0] - pw, v[0]), _pt(u[0] + pw, v[1]), post, -1,
@@ -256,15 +277,14 @@ class PropPainter:
         return draw
 
     # --- houses ----------------------------------------------------------------------------
-    def _houses(self, out, pose, s_cam, light: Light, haze_m: float) -> None:
+    def _houses(self, out, found, pose, light: Light, haze_m: float) -> None:
         """Houses in view: their vertices, the facing test of their faces and the front
         windows of those nearer than 90 m are projected or computed for all of them in one
         step each (element-wise, and each face's sum over its three products as house by
         house), then one draw call per house."""
-        found = self._in_view(pose, "houses", s_cam, near=-25.0)
         if found is None:
             return
-        _, idx, depth = found
+        _, idx, depth, _, _ = found
         if self._house_geometry is None:
             self._house_geometry = _house_geometry(self.scene)
         verts, windows, sides = self._house_geometry
@@ -275,16 +295,18 @@ class PropPainter:
         pix, front = pix.reshape(n, 10, 2), (zc >= NEAR_M).reshape(n, 10)
         idx_l, depth_l = idx.tolist(), depth.tolist()
         looks = [self._house_look(i, verts, sides) for i in idx_l]
-        p0 = np.stack([look[2][0] for look in looks])
-        normal = np.stack([look[2][1] for look in looks])
+        # np.array of equal-shaped arrays is np.stack's result, without its Python layers
+        p0 = np.array([look[2][0] for look in looks])
+        normal = np.array([look[2][1] for look in looks])
         facing = (((p0 - np.array([pose.x, pose.y, cam.h])) * normal).sum(axis=2) < 0.0).tolist()
+        levels = face_levels(normal, light)
         glass = self._windows(pose, [windows[i] if z < 90.0 else None  # a few pixels beyond
                                      for i, z in zip(idx_l, depth_l, strict=True)])
         for k, (i, z) in enumerate(zip(idx_l, depth_l, strict=True)):
             faces, colours, normals = looks[k]
             out.append((z + 4.0, self._house_fn(
                 pose, verts[i], (pix[k], front[k]), faces, colours, glass[k],
-                1.0 - math.exp(-z / haze_m), light, normals, facing[k])))
+                1.0 - math.exp(-z / haze_m), light, normals, facing[k], levels[k])))
 
     def _house_look(self, i: int, verts: np.ndarray, sides: np.ndarray):
         """House ``i``'s faces, face colours and face normals: houses do not move, so these
@@ -325,11 +347,12 @@ class PropPainter:
         return out
 
     def _house_fn(self, pose, verts, projected, faces, colours, windows, haze: float,
-                  light: Light, normals, facing: list[bool]):
+                  light: Light, normals, facing: list[bool], levels: list[float]):
         def draw(img: np.ndarray) -> None:
             # walls are listed before the roof, so the roof is drawn over them
             shown = draw_solids(img, self.cam, pose, [(verts, faces, colours)], light, haze,
-                                projected=projected, normals=[normals], facing=[facing])[0]
+                                projected=projected, normals=[normals], facing=[facing],
+                                levels=[levels])[0]
             if windows is not None and "front" in shown:
                 glass = lit((70, 60, 50), light.ambient * 1.2, light, haze)
                 polys = windows if type(windows) is list else self.cam.polygons(
@@ -466,6 +489,45 @@ class _PoleTable:
         self.wire_z = (p["height"] - 0.5)[:, None, None] - _WIRE_SAG + np.zeros((len(p), 3, 1))
 
 
+class _BushTable:
+    """What the bush layer reads of every bush: its radius, its foliage colour and how far
+    its centre (0.55 radii up) is below the lens. Bushes do not move, so these are computed
+    once per scene and camera, with the per-frame code's element-wise arithmetic."""
+
+    def __init__(self, scene: Scene, cam: PinholeCamera) -> None:
+        b = scene.bushes
+        self.r = b["r"]
+        self.centre_down = cam.h - b["r"] * 0.55
+        self.green = np.array([30.0, 80.0, 60.0]) + b["shade"][:, None] * np.array(
+            [30.0, 40.0, 30.0])
+
+
+_BUSH_AXES = np.array([_ONE, 0.6 * _ONE])
+
+
+class _SignTable:
+    """The world points of every sign: its post's foot and top (signs, 2) and its plate's
+    four corners (signs, 4), a rectangle or, for warning signs (kind 2), a diamond. Signs
+    do not move, so these are built once per scene, with the element-wise arithmetic the
+    per-frame code had (the corners' offsets d + lat through ``to_world``, their heights)."""
+
+    def __init__(self, scene: Scene) -> None:
+        g, road = scene.signs, scene.geometry
+        s, d, w, h, ph = (g[k] for k in ("s", "d", "w", "h", "post_h"))
+        self.kind = g["colour"].astype(int)
+        diamond = (self.kind == 2)[:, None]
+        half = w / 2
+        lat = np.where(diamond, np.stack([np.zeros_like(w), half, np.zeros_like(w), -half], 1),
+                       np.stack([-half, half, half, -half], 1))
+        self.plate_z = np.where(diamond, np.stack([ph, ph + h / 2, ph + h, ph + h / 2], 1),
+                                np.stack([ph, ph, ph + h, ph + h], 1))
+        self.plate_x, self.plate_y = road.to_world(np.repeat(s[:, None], 4, axis=1),
+                                                   d[:, None] + lat)
+        self.post_x = np.repeat(g["x"][:, None], 2, axis=1)
+        self.post_y = np.repeat(g["y"][:, None], 2, axis=1)
+        self.post_z = np.stack([np.zeros_like(ph), ph], 1)
+
+
 def _bush_draw(centre: tuple[int, int], axes: tuple[int, int], colour):
     """Draw call for one bush: a filled ellipse, fixed-point centre and axes."""
     def draw(img: np.ndarray) -> None:
@@ -492,66 +554,64 @@ _CLUMPS = ((0.3, -0.25, 0.62, 1), (-0.45, 0.2, 0.5, 0), (0.55, 0.2, 0.42, 1),
            (-0.2, -0.6, 0.4, 1), (-0.6, -0.25, 0.38, 0))
 
 
-def _tree_shapes(u: np.ndarray, v: np.ndarray, rp: np.ndarray, conifer: np.ndarray,
-                 scale: np.ndarray, sun_side: float) -> list[tuple]:
-    """Fixed-point shapes of n trees from u, v (n, 3) of foot, trunk top and crown centre
-    (or conifer tip): all trees' coordinates are rounded in a few array operations (the
-    same arithmetic, element by element, as one tree at a time)."""
-    u0, v0, v1, u2, v2 = u[:, 0], v[:, 0], v[:, 1], u[:, 2], v[:, 2]
-    w = np.maximum(0.5, 0.35 * scale * np.where(conifer, 1.6, 1.0))
-    rect = _rounded([(u0 - w / 2), v0, (u0 + w / 2), v1])
-    con = conifer.tolist()
-    if any(con):
-        tri = _rounded([u2, v2, u0 - rp, v1, u0 + rp, v1], np.int32)
-        half = _rounded([u2, v2, u0 + sun_side * rp, v1, u0, v1], np.int32)
-    disc_rows = _discs(u0, v2, rp, sun_side).tolist()
-    rect_rows, rp_list = rect.tolist(), rp.tolist()
-    out = []
-    for k in range(len(rp_list)):
-        x0, y0, x1, y1 = rect_rows[k]
-        if con[k]:
-            out.append((rp_list[k], (x0, y0), (x1, y1), tri[k].reshape(3, 2),
-                        half[k].reshape(3, 2), None))
-        else:
-            out.append((rp_list[k], (x0, y0), (x1, y1), None, None, disc_rows[k]))
-    return out
-
-
-# the crown disc and its clumps as columns: the offset along v (in crown radii) and the radius
-# factor (the offset along u depends on the sun's side, see _discs)
+# A tree's fixed-point u coordinates are u0 + a (w / 2) + b rp (u0 its foot, w its trunk's
+# width, rp its crown radius), by column: the trunk's left and right edge; the conifer's base
+# corners; the sun-lit half's base corners (b = the sun's side, then 0); the crown disc's
+# centre and its clumps' (b = the sun's side times the clump's offset). Terms with a or b
+# zero add exactly 0.0, and a or b of -1 subtracts exactly, so each is the one sum of the
+# shape it belongs to.
+_TREE_A = np.array([-1.0, 1.0] + [0.0] * 10)
+_TREE_B = {side: np.array([0.0, 0.0, -1.0, 1.0, side, 0.0, 0.0]
+                          + [side * c[0] for c in _CLUMPS]) for side in (-1.0, 1.0)}
+# the crown disc and its clumps: the offset along v (in crown radii) and the radius factor
 _DISC_DV = np.array([0.0] + [c[1] for c in _CLUMPS])
 _DISC_K = np.array([1.0] + [c[2] for c in _CLUMPS])
 
 
-def _discs(u0: np.ndarray, v2: np.ndarray, rp: np.ndarray, sun_side: float) -> np.ndarray:
-    """(n, 18) fixed-point circles of n broadleaf crowns: centre u, v and radius of the disc,
-    then of each clump. Vectorised over trees and clumps at once; per element the arithmetic
-    of ``rint((u0 + sun_side * du * rp) * ONE)``, ``rint((v2 + dv * rp) * ONE)`` and
-    ``int(k * rp * ONE)`` (the disc itself: ``rint(u0 * ONE)``, ``rint(v2 * ONE)``,
-    ``int(rp * ONE)``), as the clump-by-clump code gave."""
+def _tree_shapes(u: np.ndarray, v: np.ndarray, rp: np.ndarray, half_w: np.ndarray,
+                 conifer: np.ndarray, sun_side: float) -> list[tuple]:
+    """Fixed-point shapes of n trees from u, v (n, 3) of foot, trunk top and crown centre
+    (or conifer tip): every tree's coordinates (:data:`_TREE_A`; then the tip's u, the three
+    v, the disc's and clumps' v) are computed and rounded in one array, and the circles'
+    radii (truncated) in another; element by element the arithmetic of one tree, and one
+    shape, at a time."""
     n = len(rp)
-    cols = np.empty((n, len(_DISC_K), 3))
     rp_ = rp[:, None]
-    du = np.array([0.0] + [sun_side * c[0] for c in _CLUMPS])  # sun_side * du, as floats
-    cu = u0[:, None] + du[None, 1:] * rp_
-    cols[:, 0, 0] = u0
-    cols[:, 1:, 0] = cu
-    cols[:, 0, 1] = v2
-    cols[:, 1:, 1] = v2[:, None] + _DISC_DV[None, 1:] * rp_
-    cols[:, :, :2] *= _ONE
-    np.rint(cols[:, :, :2], out=cols[:, :, :2])
-    cols[:, 0, 2] = rp
-    cols[:, 1:, 2] = _DISC_K[None, 1:] * rp_
-    cols[:, :, 2] *= _ONE
-    return cols.reshape(n, -1).astype(int)  # radii truncate, as int() does
+    cols = np.empty((n, 22))
+    np.multiply(_TREE_A, half_w[:, None], out=cols[:, :12])
+    cols[:, :12] += u[:, :1]
+    cols[:, :12] += _TREE_B[sun_side] * rp_
+    cols[:, 12] = u[:, 2]
+    cols[:, 13:16] = v
+    np.multiply(_DISC_DV, rp_, out=cols[:, 16:])
+    cols[:, 16:] += v[:, 2:]
+    cols *= _ONE
+    np.rint(cols, out=cols)
+    rows = cols.astype(int).tolist()
+    radii = _DISC_K * rp_
+    radii *= _ONE
+    radii_rows = radii.astype(int).tolist()  # truncated, as int() does
+    out = []
+    for row, radius, con, r in zip(rows, radii_rows, conifer.tolist(), rp.tolist(),
+                                   strict=True):
+        foot, top = (row[0], row[13]), (row[1], row[14])
+        if con:
+            tip = [row[12], row[15]]
+            tri = np.array([tip, [row[2], row[14]], [row[3], row[14]]], np.int32)
+            half = np.array([tip, [row[4], row[14]], [row[5], row[14]]], np.int32)
+            out.append((r, foot, top, tri, half, None))
+        else:
+            out.append((r, foot, top, None, None,
+                        [((row[6 + j], row[16 + j]), radius[j]) for j in range(6)]))
+    return out
 
 
 def _tree_draw(shape: tuple, dark, bright, trunk):
     """Draw call for one tree of :func:`_tree_shapes` (what is fixed per tree, such as the
     line type and how many clumps it shows, is decided here, once, not in the call)."""
-    rp, foot, top, tri, half, disc = shape
+    rp, foot, top, tri, half, circles = shape
     line = cv2.LINE_AA if rp > 6.0 else cv2.LINE_8
-    if disc is None:  # a conifer
+    if circles is None:  # a conifer
         shaded = rp > 2.0
 
         def draw_conifer(img: np.ndarray) -> None:
@@ -560,9 +620,10 @@ def _tree_draw(shape: tuple, dark, bright, trunk):
             if shaded:
                 cv2.fillConvexPoly(img, half, bright, line, _S)
         return draw_conifer
-    clumps = [((disc[at], disc[at + 1]), disc[at + 2], bright if lit_ else dark)
-              for at, lit_ in _CLUMP_SLOTS[: 0 if rp <= 2.0 else 5 if rp > 8.0 else 2]]
-    centre, radius = (disc[0], disc[1]), disc[2]
+    shown = 0 if rp <= 2.0 else 5 if rp > 8.0 else 2
+    clumps = [(at, r, bright if c[3] else dark)
+              for (at, r), c in zip(circles[1:1 + shown], _CLUMPS, strict=False)]
+    centre, radius = circles[0]
 
     def draw(img: np.ndarray) -> None:
         cv2.rectangle(img, foot, top, trunk, -1, cv2.LINE_8, _S)
@@ -570,10 +631,6 @@ def _tree_draw(shape: tuple, dark, bright, trunk):
         for at, r, colour in clumps:
             cv2.circle(img, at, r, colour, -1, line, _S)
     return draw
-
-
-# per clump: where its circle starts in a _discs row, and whether it is lit
-_CLUMP_SLOTS = [(3 + 3 * j, c[3]) for j, c in enumerate(_CLUMPS)]
 
 
 def _rounded(columns: list[np.ndarray], dtype=int) -> np.ndarray:

@@ -15,7 +15,8 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
-__all__ = ["BOX_FACES", "face_level", "face_normals", "draw_solids", "stacked_facing"]
+__all__ = ["BOX_FACES", "face_level", "face_levels", "face_normals", "draw_solids",
+           "stacked_facing"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
 # every face is listed counter-clockwise as seen from outside
@@ -47,6 +48,22 @@ def face_level(normal: np.ndarray, light: Light) -> float:
     # product stays numpy's (a sum in another order would move the last bit of some levels)
     sky = light.ambient * (0.62 + 0.38 * float(normal[2]))
     return float(sky + light.sun * max(0.0, float(normal @ sun)))
+
+
+def face_levels(normals: np.ndarray, light: Light) -> list:
+    """:func:`face_level` of many faces at once: ``normals`` (..., 3) unit normals, the
+    result nested lists of floats of shape (...). Each level is the same IEEE arithmetic:
+    the dot product as numpy's 1-D dot of three terms sums them ((x sx + y sy) + z sz, as
+    ``sum`` over the last axis does), then sky plus sun times its positive part."""
+    sun = _sun_vector(light)
+    dot = (normals * sun).sum(axis=-1)
+    np.maximum(dot, 0.0, out=dot)
+    dot *= light.sun
+    level = normals[..., 2] * 0.38
+    level += 0.62
+    level *= light.ambient
+    level += dot
+    return level.tolist()
 
 
 class _FaceTable:
@@ -99,12 +116,14 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
                 projected: tuple[np.ndarray, np.ndarray] | None = None,
                 normals: list[tuple[np.ndarray, np.ndarray]] | None = None,
                 facing: list[list[bool]] | None = None,
+                levels: list[list[float]] | None = None,
                 ) -> list[dict[str, np.ndarray]]:
     """Draw several solids in order (lower ones first); all their vertices are projected in
     one step and every face's normal and facing test is vectorised (plain array arithmetic:
     np.cross costs more than the whole test on arrays this small). Only faces crossing the
     near plane are clipped separately. ``facing``, with ``normals``: the facing test's
-    result per solid and face, if the caller did it already (:func:`stacked_facing`)."""
+    result per solid and face, if the caller did it already (:func:`stacked_facing`);
+    ``levels``, with ``normals``: their :func:`face_levels` per solid and face, likewise."""
     if projected is None:
         allv = np.concatenate([v for v, _, _ in solids]) if len(solids) > 1 else solids[0][0]
         xc, yc, zc = cam.to_camera(pose, allv[:, 0], allv[:, 1], allv[:, 2])
@@ -115,8 +134,8 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
     if normals is None or facing is None:
         eye = np.array([pose.x, pose.y, cam.h])
         if normals is None and len(solids) > 1 and _one_shape(solids):
-            normals, facing = stacked_facing(np.stack([v for v, _, _ in solids]),
-                                             solids[0][1], eye)
+            normals, facing, levels = stacked_facing(np.stack([v for v, _, _ in solids]),
+                                                     solids[0][1], eye, light)
         else:
             if normals is None:
                 normals = [face_normals(verts, faces) for verts, faces, _ in solids]
@@ -145,7 +164,8 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
                 poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
                 if poly is None:
                     continue
-            fill = lit(colour, face_level(n[k], light) * shade, light, haze)
+            level = face_level(n[k], light) if levels is None else levels[s][k]
+            fill = lit(colour, level * shade, light, haze)
             cv2.fillConvexPoly(img, poly, fill, cv2.LINE_AA, PinholeCamera.SHIFT)
         out.append(shown)
         base_index += len(verts)
@@ -159,11 +179,13 @@ def _one_shape(solids) -> bool:
 
 
 def stacked_facing(verts: np.ndarray, faces: dict[str, tuple[int, ...]], eye: np.ndarray,
-                   ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[list[bool]]]:
+                   light: Light | None = None,
+                   ) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[list[bool]], list | None]:
     """:func:`face_normals` and the facing test of solids of one shape, their vertices one
     (solids, vertices, 3) array, all with ``faces``, seen from ``eye``: the same element-wise
     arithmetic as solid by solid (each sum is still over one face's three products, in
-    order), in one set of array operations instead of one per solid."""
+    order), in one set of array operations instead of one per solid; with ``light``, also
+    every face's :func:`face_levels` (else None)."""
     table = _table(faces)
     p0 = verts[:, table.first[:, 0]]
     a = verts[:, table.first[:, 1]] - p0
@@ -174,4 +196,5 @@ def stacked_facing(verts: np.ndarray, faces: dict[str, tuple[int, ...]], eye: np
     n[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     n /= np.maximum(np.sqrt((n * n).sum(axis=2)), 1e-9)[..., None]
     facing = (((p0 - eye) * n).sum(axis=2) < 0.0).tolist()
-    return list(zip(p0, n, strict=True)), facing
+    levels = None if light is None else face_levels(n, light)
+    return list(zip(p0, n, strict=True)), facing, levels

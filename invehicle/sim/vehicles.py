@@ -69,7 +69,8 @@ class VehiclePainter:
         total = 8 * len(looks)  # box vertices first, then 12 lamp points per car
         verts = allv[:total].reshape(-1, 8, 3)
         boxes = [(v, BOX_FACES, c) for v, c in zip(verts, looks, strict=True)]
-        normals, facing = stacked_facing(verts, BOX_FACES, np.array([pose.x, pose.y, cam.h]))
+        normals, facing, levels = stacked_facing(verts, BOX_FACES,
+                                                 np.array([pose.x, pose.y, cam.h]), light)
         box, lamp = 0, total
         for (car, z), nb in zip(seen, n_boxes, strict=True):
             at, nv = 8 * box, 8 * nb
@@ -77,21 +78,21 @@ class VehiclePainter:
             out.append((max(z, 0.1), self._car_fn(
                 pose, car, z, light, haze_m, lights_on, shade_of(car), boxes[box:box + nb],
                 (pix[at:at + nv], front[at:at + nv]), normals[box:box + nb],
-                facing[box:box + nb], allv[lamps].reshape(3, 4, 3), zc[lamps].reshape(3, 4),
-                pix[lamps].reshape(3, 4, 2))))
+                facing[box:box + nb], levels[box:box + nb], allv[lamps].reshape(3, 4, 3),
+                zc[lamps].reshape(3, 4), pix[lamps].reshape(3, 4, 2))))
             box, lamp = box + nb, lamp + 12
         return out
 
     def _car_fn(self, pose, car: CarView, z: float, light: Light, haze_m: float,
-                lights_on: float, shade: float, boxes, projected, normals, facing,
+                lights_on: float, shade: float, boxes, projected, normals, facing, levels,
                 quads: np.ndarray, lamp_zc: np.ndarray, lamp_pix: np.ndarray):
-        """Draw call for one car: its boxes (with their projection, normals and facing
-        test) and its lamp quads (world corners, depths, fixed-point pixels)."""
+        """Draw call for one car: its boxes (with their projection, normals, facing test
+        and face levels) and its lamp quads (world corners, depths, fixed-point pixels)."""
         haze = 1.0 - math.exp(-max(z, 0.0) / haze_m)
 
         def draw(img: np.ndarray) -> None:
             draw_solids(img, self.cam, pose, boxes, light, haze, shade, projected=projected,
-                        normals=normals, facing=facing)
+                        normals=normals, facing=facing, levels=levels)
             self._lamps(img, pose, car, light, haze, lights_on, z, quads, lamp_zc, lamp_pix)
         return draw
 

@@ -4,12 +4,14 @@ pieces on inputs the drives may never reach)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from invehicle.sim.arrays import geomspace, linspace
 from invehicle.sim.clip import clip_near, clip_near_rows
 from invehicle.sim.project import NEAR_M
-from invehicle.sim.scene import Props
+from invehicle.sim.scene import Props, build_scene
 
 
 def _loop_clip(xc, yc, zc):
@@ -98,3 +100,192 @@ def test_to_fixed_is_the_two_step_projection() -> None:
             for shift_v in (0, 17 * PinholeCamera.ONE):
                 want = cam.fixed_grid(*cam.to_pixels(xc, yc, zc.copy()), shift_v)
                 assert np.array_equal(cam.to_fixed(xc, yc, zc.copy(), shift_v), want)
+
+
+def test_the_exposure_noise_seed_is_default_rngs() -> None:
+    """Renderer._noise_seed builds the SeedSequence default_rng([seed, 43, index]) does,
+    from a uint32 array below 2**32 and from the list above it."""
+    from invehicle.sim.render import Renderer
+
+    class _Scene:
+        seed = 0
+
+    renderer = Renderer.__new__(Renderer)
+    renderer.scene = _Scene()
+    for seed in (0, 7, 2026, 2**32 - 1, 2**32, 2**40 + 3):
+        renderer.scene.seed = seed
+        for index in (0, 1, 999, 2**31, 2**32 - 1, 2**32 + 5):
+            fast = np.random.Generator(np.random.PCG64(renderer._noise_seed(index)))
+            want = np.random.default_rng([seed, 43, index])
+            assert fast.integers(0, 2**62, 8).tolist() == want.integers(0, 2**62, 8).tolist()
+
+
+def _camera(w: int = 320, h: int = 240):
+    from invehicle.camera.calib import load_camera_calib
+    from invehicle.sim.project import PinholeCamera
+
+    return PinholeCamera(load_camera_calib().scaled(w, h))
+
+
+def test_the_0d_constants_keep_the_float_arithmetic() -> None:
+    """to_camera, lift and to_pixels with 0-d constants (float64 arrays) give the numbers
+    of the same formulas with plain floats; float32 arrays keep the plain-float path."""
+    from invehicle.sim.project import CameraPose
+
+    cam = _camera()
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        pose = CameraPose(*rng.uniform(-3000.0, 3000.0, 2), float(rng.uniform(-7.0, 7.0)))
+        for shape in ((1,), (13,), (52, 22)):
+            x = pose.x + rng.normal(0.0, 80.0, shape)
+            y = pose.y + rng.normal(0.0, 80.0, shape)
+            z = rng.uniform(-1.0, 12.0, shape)
+            dx, dy = x - pose.x, y - pose.y
+            right, ahead = dx * pose.sin - dy * pose.cos, dx * pose.cos + dy * pose.sin
+            down = cam.h - z
+            want = (right, down * cam.cp - ahead * cam.sp, down * cam.sp + ahead * cam.cp)
+            for got, exp in zip(cam.to_camera(pose, x, y, z), want, strict=True):
+                assert np.array_equal(got, exp) and got.dtype == np.float64
+            xc, yc, zc = want
+            inv = 1.0 / np.maximum(zc, 0.15)
+            u = np.minimum(np.maximum(cam.cx + cam.fx * xc * inv, -20000.0), 20000.0)
+            v = np.minimum(np.maximum(cam.cy + cam.fy * yc * inv, -20000.0), 20000.0)
+            got_u, got_v = cam.to_pixels(xc, yc, zc.copy())
+            assert np.array_equal(got_u, u) and np.array_equal(got_v, v)
+            # a column of heights over each point (shapes that broadcast)
+            heights = rng.uniform(0.0, 9.0, shape + (3,))
+            zl, yl = cam.lift(ahead[..., None], cam.h - heights)
+            assert np.array_equal(zl, (cam.h - heights) * cam.sp + ahead[..., None] * cam.cp)
+            assert np.array_equal(yl, (cam.h - heights) * cam.cp - ahead[..., None] * cam.sp)
+    x32 = np.linspace(0.0, 50.0, 7, dtype=np.float32)
+    xc, _, _ = cam.to_camera(CameraPose(1.0, 2.0, 0.3), x32, x32, 0.0)
+    assert xc.dtype == np.float32  # a 0-d float64 would have promoted it
+
+
+def test_face_levels_are_face_level() -> None:
+    from invehicle.sim.lighting import Light
+    from invehicle.sim.solid import face_level, face_levels
+
+    rng = np.random.default_rng(6)
+    normals = rng.normal(size=(40, 6, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    for _ in range(30):
+        light = Light(sun_elev=float(rng.uniform(-0.1, 1.4)), sun_az=float(rng.uniform(-4, 4)),
+                      sun=float(rng.uniform(0, 1)), ambient=float(rng.uniform(0.1, 0.6)),
+                      dusk=0.0, haze=0.2)
+        got = face_levels(normals, light)
+        assert got == [[face_level(n, light) for n in solid] for solid in normals]
+
+
+def test_lit_many_is_lit_row_by_row() -> None:
+    from invehicle.sim.lighting import Light, lit, lit_many
+
+    rng = np.random.default_rng(7)
+    light = Light(sun_elev=0.4, sun_az=1.0, sun=0.8, ambient=0.45, dusk=0.2, haze=0.3)
+    base = rng.uniform(0.0, 300.0, (25, 3))
+    haze = rng.uniform(0.0, 1.0, 25)
+    for level in (0.83, np.float64(1.7), rng.uniform(0.0, 2.5, 25)):
+        levels = np.broadcast_to(level, (25,))
+        want = [lit(b, float(lv), light, float(h)) for b, lv, h in zip(base, levels, haze,
+                                                                          strict=True)]
+        assert lit_many(base, level, light, haze) == want
+
+
+def test_tree_shapes_are_the_per_tree_arithmetic() -> None:
+    """The trees' fixed-point shapes, computed in one array, are each tree's own sums."""
+    from invehicle.sim.props import _CLUMPS, _tree_shapes
+
+    one = 4
+    rng = np.random.default_rng(8)
+    n = 300
+    u = rng.uniform(-400.0, 800.0, (n, 3))
+    v = rng.uniform(-200.0, 500.0, (n, 3))
+    u[:7, 0] = -0.0  # signed zeros and exact integers round as they did
+    v[:7] = 12.0
+    rp = rng.uniform(0.1, 90.0, n)
+    half_w = rng.uniform(0.25, 20.0, n)
+    conifer = rng.random(n) < 0.4
+
+    def fx(value: float) -> int:
+        return int(np.rint(value * one))
+
+    for side in (-1.0, 1.0):
+        shapes = _tree_shapes(u, v, rp, half_w, conifer, side)
+        for k, (r, foot, top, tri, half, circles) in enumerate(shapes):
+            u0, u2, v0, v1, v2 = u[k, 0], u[k, 2], v[k, 0], v[k, 1], v[k, 2]
+            assert r == rp[k]
+            assert foot == (fx(u0 - half_w[k]), fx(v0)) and top == (fx(u0 + half_w[k]), fx(v1))
+            if conifer[k]:
+                assert circles is None
+                assert tri.tolist() == [[fx(u2), fx(v2)], [fx(u0 - rp[k]), fx(v1)],
+                                        [fx(u0 + rp[k]), fx(v1)]]
+                assert half.tolist() == [[fx(u2), fx(v2)], [fx(u0 + side * rp[k]), fx(v1)],
+                                         [fx(u0), fx(v1)]]
+                assert tri.dtype == half.dtype == np.int32
+                continue
+            want = [((fx(u0), fx(v2)), int(rp[k] * one))]
+            want += [((fx(u0 + side * du * rp[k]), fx(v2 + dv * rp[k])), int(kk * rp[k] * one))
+                     for du, dv, kk, _ in _CLUMPS]
+            assert circles == want
+
+
+def test_signs_and_bushes_tables_are_the_per_prop_arithmetic() -> None:
+    """The static sign and bush tables hold the numbers the per-prop code computed."""
+    from invehicle.sim.props import _BushTable, _SignTable
+
+    scene = build_scene(11, 6000.0, 300.0)
+    cam = _camera()
+    g, road = scene.signs, scene.geometry
+    table = _SignTable(scene)
+    assert len(g["s"]) > 5
+    for i in range(len(g["s"])):
+        s, d, w, h, ph = (g[k][i] for k in ("s", "d", "w", "h", "post_h"))
+        lat = np.array([-w / 2, w / 2, w / 2, -w / 2])
+        hz = np.array([ph, ph, ph + h, ph + h])
+        if int(g["colour"][i]) == 2:
+            lat = np.array([0.0, w / 2, 0.0, -w / 2])
+            hz = np.array([ph, ph + h / 2, ph + h, ph + h / 2])
+        px, py = road.to_world(np.full(4, s), d + lat)
+        assert np.array_equal(table.plate_x[i], px) and np.array_equal(table.plate_y[i], py)
+        assert np.array_equal(table.plate_z[i], hz)
+        assert table.post_z[i].tolist() == [0.0, ph]
+        assert table.post_x[i].tolist() == [g["x"][i]] * 2
+    b = scene.bushes
+    bushes = _BushTable(scene, cam)
+    assert np.array_equal(bushes.centre_down, cam.h - b["r"] * 0.55)
+    for i in range(len(b["r"])):
+        want = np.array([30.0, 80.0, 60.0]) + b["shade"][i] * np.array([30.0, 40.0, 30.0])
+        assert np.array_equal(bushes.green[i], want)
+
+
+def test_feet_in_view_is_each_kinds_own_projection() -> None:
+    """The feet of all kinds of prop, projected together and split, are each kind's."""
+    from invehicle.sim.project import CameraPose
+    from invehicle.sim.props import _WINDOWS, PropPainter
+
+    scene = build_scene(3, 6000.0, 300.0)
+    cam = _camera()
+    painter = PropPainter(cam, scene)
+    seen = 0
+    for s_cam in np.linspace(20.0, 5500.0, 120).tolist():
+        x, y, heading = (float(a[0]) for a in scene.geometry.sample(np.array([s_cam])))
+        pose = CameraPose(x, y, heading + 0.3 * math.sin(s_cam))
+        found = painter._feet_in_view(pose, s_cam)
+        for (kind, near, far), got in zip(_WINDOWS, found, strict=True):
+            props = getattr(scene, kind)
+            win = props.window(s_cam + near, s_cam + far)
+            dx, dy = props["x"][win] - pose.x, props["y"][win] - pose.y
+            ahead = dx * pose.cos + dy * pose.sin
+            xc = dx * pose.sin - dy * pose.cos
+            zc = ahead * cam.cp + (cam.h - 0.0) * cam.sp
+            u = cam.cx + cam.fx * xc / np.maximum(zc, 1e-3)
+            keep = (zc > 1.0) & (u > -0.6 * cam.width) & (u < 1.6 * cam.width)
+            if not keep.any():
+                assert got is None
+                continue
+            seen += 1
+            assert got[0] is props
+            assert np.array_equal(got[1], keep.nonzero()[0] + win.start)
+            for a, b in zip(got[2:], (zc[keep], xc[keep], ahead[keep]), strict=True):
+                assert np.array_equal(a, b)
+    assert seen > 100
