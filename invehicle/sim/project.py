@@ -322,7 +322,9 @@ class PinholeCamera:
         :meth:`polygons` for the order)."""
         cross = ~front & (zc.max(axis=1) >= NEAR_M)
         where = np.nonzero(cross)[0]
-        clipped = self._clipped_rows(xc[where], yc[where], zc[where], shift_v)
+        # none crossing (the others wholly behind): nothing to clip, nor to gather for it
+        clipped = self._clipped_rows(xc[where], yc[where], zc[where], shift_v) if len(
+            where) else []
         if not ordered:
             return list(rows[front]) + [p for p in clipped if p is not None]
         by_row = dict(zip(where.tolist(), clipped, strict=True))

@@ -213,8 +213,9 @@ def _car_points(pose: CameraPose, seen: list[tuple[CarView, float]],
     per_car = np.array([[car.x for car, _ in seen], [car.y for car, _ in seen],
                         [math.cos(h) for h in heading], [math.sin(h) for h in heading]])
     counts = np.array([8 * nb for nb in n_boxes])
-    x, y, c, s = (np.concatenate([np.repeat(col, counts), np.repeat(col, 12)])
-                  for col in per_car)
+    # each car's row repeated over its box vertices, then over its 12 lamp points
+    x, y, c, s = np.concatenate([np.repeat(per_car, counts, axis=1),
+                                 np.repeat(per_car, 12, axis=1)], axis=1)
     points[:, 0] = x + f * c - lt * s
     points[:, 1] = y + f * s + lt * c
     return points, looks, n_boxes

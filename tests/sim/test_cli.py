@@ -62,3 +62,38 @@ def test_bench_reports_realtime_ratios_as_json():
         assert last[key] > 0
     assert last["baseline_fps"] == 20.0
     assert "x real time" in result.stdout
+
+
+def _instructions(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(REPO / "tools/bench/render_instructions.py"),
+                           *args], capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--frames", "0"), "--frames must be"),
+    (("--sizes", "320by240"), "not WIDTHxHEIGHT"),
+    (("--sizes", "8x8"), "16..4096"),
+    (("--baseline-package", "no_such_package_here"), "--baseline-package"),
+])
+def test_instruction_bench_refuses_bad_arguments_in_one_line(args, words):
+    result = _instructions(*args)
+    if "valgrind is not installed" in result.stderr:
+        pytest.skip("valgrind is not installed")
+    assert result.returncode == 2
+    assert words in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_instruction_bench_counts_a_frame_against_a_baseline():
+    """Two renderers that are the same code count the same instructions per frame."""
+    import shutil
+
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind is not installed")
+    result = _instructions("--frames", "2", "--sizes", "160x120", "--baseline-package",
+                           "invehicle", "--json")
+    assert result.returncode == 0, result.stderr
+    row = json.loads(result.stdout.strip().splitlines()[-1])["rows"]["160x120"]
+    assert row["invehicle"] > 1e6  # a frame is millions of instructions, not set-up noise
+    assert abs(row["ratio"] - 1.0) < 0.002  # exact with ASLR off; setarch may be missing
+    assert "old / now" in result.stdout

@@ -18,8 +18,9 @@ job sharing the machine does not make the renderer look slower than it is; wall-
 are printed beside them. The baseline is real time: 20 frames per second of drive.
 
 ``--baseline-package NAME`` also times another copy of the renderer on the same states in
-the same run (interleaved passes, so both see the same load) and checks that every frame is
-byte-identical; the speed-up is their ratio. The copy is the old code unpacked beside the
+the same run (interleaved in turns of 20 frames, so both see the same load: this machine's
+speed swings by half within seconds) and checks that every frame is byte-identical; the
+speed-up is their ratio. The table gives the median pass and the fastest and slowest. The copy is the old code unpacked beside the
 installed package, e.g.::
 
     mkdir -p /tmp/ref && git archive HEAD invehicle | tar -x -C /tmp/ref
@@ -77,23 +78,38 @@ def _states(seed: int, frames: int, chunks: int):
     return world, out
 
 
-def _time(fn, items, repeats: int) -> tuple[float, float]:
-    """(median CPU s, median wall s) per item over ``repeats`` passes."""
+def _time(fn, items, repeats: int) -> tuple[float, float, float, float]:
+    """(median CPU s, median wall s, fastest and slowest pass's CPU s) per item over
+    ``repeats`` passes."""
     return _time_many([fn], items, repeats)[0]
 
 
-def _time_many(fns, items, repeats: int) -> list[tuple[float, float]]:
-    """:func:`_time` for several functions, their passes interleaved (same load for all)."""
+CHUNK = 20  # items per turn when several functions are timed together
+
+
+def _time_many(fns, items, repeats: int) -> list[tuple[float, float, float, float]]:
+    """:func:`_time` for several functions, interleaved by turns of :data:`CHUNK` items
+    (the order of the functions rotating from turn to turn): this machine's speed swings by
+    half within seconds, and whole passes one after the other would see different speeds,
+    where turns a few tens of milliseconds long see the same."""
     cpu: list[list[float]] = [[] for _ in fns]
     wall: list[list[float]] = [[] for _ in fns]
-    for _ in range(repeats):
-        for k, fn in enumerate(fns):
-            c0, w0 = time.process_time(), time.perf_counter()
-            for item in items:
-                fn(item)
-            cpu[k].append((time.process_time() - c0) / len(items))
-            wall[k].append((time.perf_counter() - w0) / len(items))
-    return [(statistics.median(c), statistics.median(w)) for c, w in zip(cpu, wall, strict=True)]
+    for rep in range(repeats):
+        c_tot, w_tot = [0.0] * len(fns), [0.0] * len(fns)
+        for turn, at in enumerate(range(0, len(items), CHUNK)):
+            chunk = items[at:at + CHUNK]
+            first = (turn + rep) % len(fns)
+            for k in list(range(first, len(fns))) + list(range(first)):
+                c0, w0 = time.process_time(), time.perf_counter()
+                for item in chunk:
+                    fns[k](item)
+                c_tot[k] += time.process_time() - c0
+                w_tot[k] += time.perf_counter() - w0
+        for k in range(len(fns)):
+            cpu[k].append(c_tot[k] / len(items))
+            wall[k].append(w_tot[k] / len(items))
+    return [(statistics.median(c), statistics.median(w), min(c), max(c))
+            for c, w in zip(cpu, wall, strict=True)]
 
 
 def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int,
@@ -118,11 +134,13 @@ def measure(seed: int, frames: int, repeats: int, generate_s: float, chunks: int
                                                                          strict=True))
             fns.append(old.render)
         timed = _time_many(fns, states, repeats)
-        r_cpu, r_wall = timed[0]
+        r_cpu, r_wall, r_fast, r_slow = timed[0]
         params = [cv2.IMWRITE_JPEG_QUALITY, calib.jpeg_quality]
-        j_cpu, j_wall = _time(lambda im, p=params: cv2.imencode(".jpg", im, p), images, repeats)
+        j_cpu, j_wall, _, _ = _time(lambda im, p=params: cv2.imencode(".jpg", im, p), images,
+                                    repeats)
         rows[f"{w}x{h}"] = row = {
             "render_ms_cpu": r_cpu * 1e3, "render_ms_wall": r_wall * 1e3,
+            "render_ms_cpu_passes": [r_fast * 1e3, r_slow * 1e3],
             "render_fps_cpu": 1.0 / r_cpu, "render_fps_wall": 1.0 / r_wall,
             "jpeg_ms_cpu": j_cpu * 1e3, "jpeg_ms_wall": j_wall * 1e3,
             "realtime_ratio": 1.0 / r_cpu / REALTIME_FPS,
@@ -183,7 +201,15 @@ def table(r: dict) -> str:
                          f"({row['baseline_realtime_ratio']:.1f}x real time) -> "
                          f"{row['render_ms_cpu']:.2f} ms: {row['speedup_vs_baseline']:.2f}x "
                          f"faster; byte-identical: {row['identical_to_baseline']}")
-    lines += ["-" * 79, "targets (render alone, CPU time, one core):"]
+    lines += ["-" * 79, "render ms per frame, fastest and slowest of the passes (the machine's "
+              "speed swings):"]
+    for size, row in r["rows"].items():
+        if "render_ms_cpu_passes" in row:
+            fast, slow = row["render_ms_cpu_passes"]
+            lines.append(f"{size:<9} {fast:.2f} .. {slow:.2f} ms "
+                         f"({1e3 / fast / r['baseline_fps']:.1f}x .. "
+                         f"{1e3 / slow / r['baseline_fps']:.1f}x real time)")
+    lines += ["-" * 79, "targets (render alone, CPU time, one core; median pass):"]
     for size, row in r["rows"].items():
         if "target_ratio" in row:
             verdict = "met" if row["target_met"] else (
@@ -207,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--chunks", type=int, default=8,
                         help="runs of consecutive frames, 20 s of drive apart")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--generate-s", type=float, default=30.0,
                         help="seconds of drive for the generate figure")
     parser.add_argument("--baseline-package", metavar="NAME",
