@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import gzip
-import json
 import os
 import resource
 import shutil
@@ -44,7 +43,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from machine import describe_machine, pin_one_core
+from machine import describe_machine, emit, pin_one_core
 
 from invehicle.bus.logio import LogReader
 from invehicle.bus.validate import DecodedFrame
@@ -240,12 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         result["end_to_end"] = end_to_end(log, dbc, args.repeats)
         result["end_to_end_logs"] = [end_to_end(other, other_dbc, args.repeats)
                                      for other, other_dbc in extra]
-    print(table(result))
-    if args.out:
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(result))
-    return 0
+    return emit(table(result), result, args.out, args.json)
 
 
 if __name__ == "__main__":

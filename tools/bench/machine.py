@@ -4,11 +4,12 @@ so this folder is on sys.path)."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 from pathlib import Path
 
-__all__ = ["describe_machine", "pin_one_core"]
+__all__ = ["describe_machine", "emit", "pin_one_core"]
 
 
 def _cpu_model() -> str:
@@ -39,3 +40,14 @@ def pin_one_core() -> str:
     core = min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {core})
     return f"pinned to core {core}"
+
+
+def emit(text: str, result: dict, out: Path | None, as_json: bool) -> int:
+    """Print a bench's table; also write its result as JSON to ``out``, and print it as the
+    last line with ``as_json`` (what the tests and other scripts read). Returns 0."""
+    print(text)
+    if out:
+        out.write_text(json.dumps(result, indent=2) + "\n")
+    if as_json:
+        print(json.dumps(result))
+    return 0

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import importlib
-import json
 import os
 import pickle
 import re
@@ -39,7 +38,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from machine import describe_machine
+from machine import describe_machine, emit
 
 BENCH_FRAMES = 400  # tools/bench/sim.py's default states: 400 frames in 8 runs
 _REFS = re.compile(r"I\s+refs:\s+([\d,]+)")
@@ -165,12 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     except (RuntimeError, subprocess.TimeoutExpired) as exc:
         print(f"render_instructions.py: {exc}", file=sys.stderr)
         return 1
-    print(table(result))
-    if args.out:
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(result))
-    return 0
+    return emit(table(result), result, args.out, args.json)
 
 
 if __name__ == "__main__":

@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import importlib
-import json
 import os
 import statistics
 import sys
@@ -45,7 +44,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from machine import describe_machine, pin_one_core
+from machine import describe_machine, emit, pin_one_core
 
 from invehicle.camera.calib import load_camera_calib
 from invehicle.sim.generate import generate_drive
@@ -245,12 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--frames, --chunks, --repeats and --generate-s must be positive")
     result = measure(args.seed, args.frames, args.repeats, args.generate_s, args.chunks,
                      args.baseline_package)
-    print(table(result))
-    if args.out:
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
-    if args.json:
-        print(json.dumps(result))
-    return 0
+    return emit(table(result), result, args.out, args.json)
 
 
 if __name__ == "__main__":
