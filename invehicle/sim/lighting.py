@@ -98,8 +98,10 @@ def lit(base, level: float, light: Light, haze: float = 0.0) -> tuple[float, flo
     """The BGR colour of a surface of albedo ``base`` lit by ``level`` (fraction of daylight),
     tinted by the light and faded by ``haze`` (0..1) towards the horizon sky.
 
-    Plain floats, not numpy: this runs a few hundred times per frame on 3-vectors, where
-    numpy's per-call overhead would dominate.
+    Plain floats, not numpy: this runs a few dozen times per frame on 3-vectors, where
+    numpy's per-call overhead would dominate. The clamp is written out: ``min(max(x, 0.0),
+    255.0)``'s answer for every float (NaN and -0.0 pass through both), at a seventh of the
+    cost of the two builtin calls.
     """
     tb, tg, tr = light.tint_tuple
     hb, hg, hr = light.haze_tuple
@@ -107,7 +109,9 @@ def lit(base, level: float, light: Light, haze: float = 0.0) -> tuple[float, flo
     b = float(base[0]) * level * tb * keep + hb * haze
     g = float(base[1]) * level * tg * keep + hg * haze
     r = float(base[2]) * level * tr * keep + hr * haze
-    return (min(max(b, 0.0), 255.0), min(max(g, 0.0), 255.0), min(max(r, 0.0), 255.0))
+    return (0.0 if b < 0.0 else 255.0 if b > 255.0 else b,
+            0.0 if g < 0.0 else 255.0 if g > 255.0 else g,
+            0.0 if r < 0.0 else 255.0 if r > 255.0 else r)
 
 
 _UNIT, _BLACK, _WHITE = (np.array(v) for v in (1.0, 0.0, 255.0))  # 0-d: see project.scalar

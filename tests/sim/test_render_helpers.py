@@ -289,3 +289,19 @@ def test_feet_in_view_is_each_kinds_own_projection() -> None:
             for a, b in zip(got[2:], (zc[keep], xc[keep], ahead[keep]), strict=True):
                 assert np.array_equal(a, b)
     assert seen > 100
+
+
+def test_lits_clamp_is_min_of_max() -> None:
+    """lit's written-out clamp gives min(max(x, 0.0), 255.0) for every float, bit for bit."""
+    from invehicle.sim.lighting import Light, lit
+
+    light = Light(sun_elev=0.4, sun_az=1.0, sun=0.8, ambient=0.45, dusk=0.2, haze=0.3)
+    tb, tg, tr = light.tint_tuple
+    for value in (-math.inf, -1e300, -3.5, -0.0, 0.0, 5e-324, 1.0, 254.999, 255.0, 255.0001,
+                  1e300, math.inf, math.nan):
+        # a base whose blue channel comes out as ``value`` (no haze, level 1)
+        got = lit((value / tb if math.isfinite(value) else value, 0.0, 0.0), 1.0, light)[0]
+        want_in = (value / tb if math.isfinite(value) else value) * 1.0 * tb * 1.0 + 0.0
+        want = min(max(want_in, 0.0), 255.0)
+        assert (math.isnan(got) and math.isnan(want)) or (
+            got == want and math.copysign(1.0, got) == math.copysign(1.0, want))
