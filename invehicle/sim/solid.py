@@ -42,19 +42,24 @@ def _sun_vector(light: Light) -> np.ndarray:
 
 
 def face_level(normal: np.ndarray, light: Light) -> float:
-    """Light on a face with unit outward ``normal``: sky light from above plus direct sun."""
-    sun = _sun_vector(light)
-    # float(): the same IEEE arithmetic as on numpy scalars, without their overhead; the dot
-    # product stays numpy's (a sum in another order would move the last bit of some levels)
-    sky = light.ambient * (0.62 + 0.38 * float(normal[2]))
-    return float(sky + light.sun * max(0.0, float(normal @ sun)))
+    """Light on a face with unit outward ``normal``: sky light from above plus direct sun.
+
+    The dot product with the sun is the three products summed in order, (x sx + y sy) +
+    z sz, on Python floats: what numpy's 1-D dot (BLAS) gives on this machine, written out
+    so that it does not hang on which BLAS kernel a CPU gets (one that fuses a multiply and
+    an add would move the last bit of some levels), and so that :func:`face_levels` is the
+    same arithmetic on arrays."""
+    sx, sy, sz = _sun_vector(light).tolist()
+    x, y, z = normal.tolist()
+    sky = light.ambient * (0.62 + 0.38 * z)
+    return sky + light.sun * max(0.0, x * sx + y * sy + z * sz)
 
 
 def face_levels(normals: np.ndarray, light: Light) -> list:
     """:func:`face_level` of many faces at once: ``normals`` (..., 3) unit normals, the
     result nested lists of floats of shape (...). Each level is the same IEEE arithmetic:
-    the dot product as numpy's 1-D dot of three terms sums them ((x sx + y sy) + z sz, as
-    ``sum`` over the last axis does), then sky plus sun times its positive part."""
+    numpy sums the three products over the last axis in order, ((x sx + y sy) + z sz), then
+    sky plus sun times the positive part."""
     sun = _sun_vector(light)
     dot = (normals * sun).sum(axis=-1)
     np.maximum(dot, 0.0, out=dot)
