@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["linspace", "geomspace"]
+__all__ = ["linspace", "geomspace", "scalar"]
 
 
 def linspace(start: float, stop: float, num: int) -> np.ndarray:
@@ -38,3 +38,15 @@ def geomspace(start: float, stop: float, num: int) -> np.ndarray:
     out = np.power(10.0, linspace(np.log10(start), np.log10(stop), num))
     out[0], out[-1] = start, stop
     return out
+
+
+def scalar(value: float) -> np.ndarray:
+    """``value`` as a 0-d float64 array, for arithmetic with float64 arrays.
+
+    numpy handles a Python float in an array operation as a "weak" scalar, and the
+    conversion costs about 0.2 us per operation (here, a third of an operation on a few
+    dozen numbers); a 0-d float64 array gives the same float64 result with the same IEEE
+    arithmetic, without it. Only for float64 arrays: with a float32 array a 0-d float64
+    would promote the result to float64.
+    """
+    return np.array(value, dtype=np.float64)

@@ -15,6 +15,8 @@ from functools import cached_property
 
 import numpy as np
 
+from .arrays import scalar
+
 __all__ = ["Light", "LightSchedule", "AutoExposure", "KINDS", "lit", "lit_many"]
 
 KINDS = ("day", "low_sun", "overcast", "dusk")
@@ -114,7 +116,7 @@ def lit(base, level: float, light: Light, haze: float = 0.0) -> tuple[float, flo
             0.0 if r < 0.0 else 255.0 if r > 255.0 else r)
 
 
-_UNIT, _BLACK, _WHITE = (np.array(v) for v in (1.0, 0.0, 255.0))  # 0-d: see project.scalar
+_UNIT, _BLACK, _WHITE = (scalar(v) for v in (1.0, 0.0, 255.0))
 
 
 def lit_many(base: np.ndarray, level, light: Light, haze: np.ndarray) -> list[tuple]:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera.calib import CameraCalib
+from .arrays import scalar
 from .clip import clip_near, clip_near_rows
 
 __all__ = ["NEAR_M", "CameraPose", "PinholeCamera"]
@@ -22,18 +23,6 @@ __all__ = ["NEAR_M", "CameraPose", "PinholeCamera"]
 NEAR_M = 0.3  # near clipping distance along the optical axis
 _LIMIT = 20000.0  # pixel coordinates are clamped here before fixed-point conversion
 _F8 = np.dtype(np.float64)
-
-
-def scalar(value: float) -> np.ndarray:
-    """``value`` as a 0-d float64 array, for arithmetic with float64 arrays.
-
-    numpy handles a Python float in an array operation as a "weak" scalar, and the
-    conversion costs about 0.2 us per operation (here, a third of an operation on a few
-    dozen numbers); a 0-d float64 array gives the same float64 result with the same IEEE
-    arithmetic, without it. Only for float64 arrays: with a float32 array a 0-d float64
-    would promote the result to float64.
-    """
-    return np.array(value, dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +35,7 @@ class CameraPose:
     # computed once: every projection of a frame reads them (hundreds of times)
     cos: float = field(init=False, repr=False, compare=False)
     sin: float = field(init=False, repr=False, compare=False)
-    # x, y, cos and sin as 0-d arrays, for the array paths (see :func:`scalar`)
+    # x, y, cos and sin as 0-d arrays, for the array paths (see :func:`~invehicle.sim.arrays.scalar`)
     arrays: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -57,15 +46,15 @@ class CameraPose:
 
 
 def _is_f8(value) -> bool:
-    """``value`` is a float64 array (0-d constants keep its arithmetic: :func:`scalar`)."""
+    """``value`` is a float64 array (0-d constants keep its arithmetic: :func:`~invehicle.sim.arrays.scalar`)."""
     return type(value) is np.ndarray and value.dtype is _F8
 
 
 class _Constants:
     """The projection's constants, all plain floats or all 0-d float64 arrays."""
 
-    __slots__ = ("fx", "fy", "cx", "cy", "fx_one", "fy_one", "half_near", "unit", "limit",
-                 "neg_limit", "limit_one", "neg_limit_one")
+    __slots__ = ("h", "cp", "sp", "fx", "fy", "cx", "cy", "fx_one", "fy_one", "half_near",
+                 "unit", "limit", "neg_limit", "limit_one", "neg_limit_one")
 
     def __init__(self, **values) -> None:
         for name in self.__slots__:
@@ -96,10 +85,9 @@ class PinholeCamera:
         self._centre_one = {nd: c * self.ONE for nd, c in self._centre.items()}
         self._uv_axes = {nd: (nd,) + tuple(range(nd)) for nd in range(1, 5)}
         # the constants of the projection as plain floats and as 0-d float64 arrays, the
-        # latter for float64 operands (see :func:`scalar`)
-        self._h0, self._cp0, self._sp0 = scalar(self.h), scalar(self.cp), scalar(self.sp)
+        # latter for float64 operands (see :func:`~invehicle.sim.arrays.scalar`)
         self._kf = _Constants(
-            fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, fx_one=self._fx_one,
+            h=self.h, cp=self.cp, sp=self.sp, fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, fx_one=self._fx_one,
             fy_one=self._fy_one, half_near=NEAR_M * 0.5, unit=1.0, limit=_LIMIT,
             neg_limit=-_LIMIT, limit_one=_LIMIT * self.ONE, neg_limit_one=-_LIMIT * self.ONE)
         self._k0 = _Constants(**{name: scalar(getattr(self._kf, name))
@@ -133,7 +121,7 @@ class PinholeCamera:
         ahead = dx cos + dy sin, right = dx sin - dy cos (-left, exactly: negation is exact),
         zc = down sp + ahead cp, yc = down cp - ahead sp. Written with in-place operations
         where the shapes allow, and with the pose's and camera's constants as 0-d arrays
-        where every operand is float64 (:func:`scalar`): the same IEEE operations per
+        where every operand is float64 (:func:`~invehicle.sim.arrays.scalar`): the same IEEE operations per
         element (sums commuted), without the temporaries and the scalar conversions; this
         runs a few dozen times per frame, mostly on small arrays, where each shows.
         """
@@ -151,7 +139,7 @@ class PinholeCamera:
             right = dx * sin
             np.multiply(dy, cos, out=t)
             right -= t
-        zc, yc = self.lift(ahead, (self._h0 if _is_f8(z) else self.h) - z)
+        zc, yc = self.lift(ahead, (self._k0 if _is_f8(z) else self._kf).h - z)
         return right, yc, zc
 
     def lift(self, ahead: np.ndarray, down) -> tuple[np.ndarray, np.ndarray]:
@@ -161,13 +149,13 @@ class PinholeCamera:
         if type(ahead) is not np.ndarray or (type(down) is np.ndarray
                                              and down.shape != ahead.shape):
             return down * self.sp + ahead * self.cp, down * self.cp - ahead * self.sp
-        cp, sp = (self._cp0, self._sp0) if ahead.dtype is _F8 else (self.cp, self.sp)
+        k = self._k0 if ahead.dtype is _F8 else self._kf
         # a number below the lens meets plain floats; an array, the constants chosen
-        dcp, dsp = (cp, sp) if _is_f8(down) else (self.cp, self.sp)
-        zc = ahead * cp
-        zc += down * dsp
-        yc = ahead * sp
-        np.subtract(down * dcp, yc, out=yc)
+        kd = k if _is_f8(down) else self._kf
+        zc = ahead * k.cp
+        zc += down * kd.sp
+        yc = ahead * k.sp
+        np.subtract(down * kd.cp, yc, out=yc)
         return zc, yc
 
     def to_pixels(self, xc: np.ndarray, yc: np.ndarray,
@@ -210,12 +198,12 @@ class PinholeCamera:
         the points are the same. Inputs of different shapes (broadcasting) or of more
         dimensions take the two-step path.
         """
-        k = self._k0 if _is_f8(xc) and _is_f8(yc) and _is_f8(zc) else self._kf
-        inv = np.maximum(zc, k.half_near)
-        shape = inv.shape
+        shape = zc.shape if type(zc) is np.ndarray else ()
         if (type(xc) is not np.ndarray or xc.shape != shape or yc.shape != shape
                 or len(shape) not in self._centre):
             return self.fixed_grid(*self.to_pixels(xc, yc, zc), shift_v)
+        k = self._k0 if xc.dtype is _F8 and _is_f8(yc) and zc.dtype is _F8 else self._kf
+        inv = np.maximum(zc, k.half_near)
         np.divide(k.unit, inv, out=inv)
         # scaled by ONE from the start: multiplying by a power of two is exact and commutes
         # with every rounding here (x ONE fx, x inv, + ONE cx, the clamp at ONE _LIMIT), so

@@ -15,8 +15,7 @@ import numpy as np
 from .lighting import Light, lit
 from .project import NEAR_M, CameraPose, PinholeCamera
 
-__all__ = ["BOX_FACES", "face_level", "face_levels", "face_normals", "draw_solids",
-           "stacked_facing"]
+__all__ = ["BOX_FACES", "face_levels", "face_normals", "draw_solids", "stacked_facing"]
 
 # vertex order: bottom (rear-right, rear-left, front-left, front-right), then the same on top;
 # every face is listed counter-clockwise as seen from outside
@@ -41,25 +40,15 @@ def _sun_vector(light: Light) -> np.ndarray:
     return sun
 
 
-def face_level(normal: np.ndarray, light: Light) -> float:
-    """Light on a face with unit outward ``normal``: sky light from above plus direct sun.
-
-    The dot product with the sun is the three products summed in order, (x sx + y sy) +
-    z sz, on Python floats: what numpy's 1-D dot (BLAS) gives on this machine, written out
-    so that it does not hang on which BLAS kernel a CPU gets (one that fuses a multiply and
-    an add would move the last bit of some levels), and so that :func:`face_levels` is the
-    same arithmetic on arrays."""
-    sx, sy, sz = _sun_vector(light).tolist()
-    x, y, z = normal.tolist()
-    sky = light.ambient * (0.62 + 0.38 * z)
-    return sky + light.sun * max(0.0, x * sx + y * sy + z * sz)
-
-
 def face_levels(normals: np.ndarray, light: Light) -> list:
-    """:func:`face_level` of many faces at once: ``normals`` (..., 3) unit normals, the
-    result nested lists of floats of shape (...). Each level is the same IEEE arithmetic:
-    numpy sums the three products over the last axis in order, ((x sx + y sy) + z sz), then
-    sky plus sun times the positive part."""
+    """Light on faces with unit outward ``normals`` (..., 3): sky light from above plus
+    direct sun, as nested lists of floats of shape (...).
+
+    sky = ambient (0.62 + 0.38 z), plus sun times the positive part of the dot product with
+    the sun, whose three products numpy sums over the last axis in order ((x sx + y sy) +
+    z sz): numpy's BLAS dot's answer on this machine, the arithmetic the frames were made
+    with, without depending on which BLAS kernel a CPU gets (one that fused a multiply and
+    an add would move the last bit of some levels)."""
     sun = _sun_vector(light)
     dot = (normals * sun).sum(axis=-1)
     np.maximum(dot, 0.0, out=dot)
@@ -146,6 +135,8 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
                 normals = [face_normals(verts, faces) for verts, faces, _ in solids]
             # any point of a face's plane will do for the facing test
             facing = [(((p0 - eye) * n).sum(axis=1) < 0.0).tolist() for p0, n in normals]
+    if levels is None:
+        levels = [face_levels(n, light) for _, n in normals]
     out, base_index = [], 0
     in_front = front.tolist()  # per vertex; a face needs no clipping if all of its are
     everywhere = all(in_front)  # the common case: no face is clipped
@@ -169,8 +160,7 @@ def draw_solids(img: np.ndarray, cam: PinholeCamera, pose: CameraPose,
                 poly = cam.polygon(pose, pts[:, 0], pts[:, 1], pts[:, 2])
                 if poly is None:
                     continue
-            level = face_level(n[k], light) if levels is None else levels[s][k]
-            fill = lit(colour, level * shade, light, haze)
+            fill = lit(colour, levels[s][k] * shade, light, haze)
             cv2.fillConvexPoly(img, poly, fill, cv2.LINE_AA, PinholeCamera.SHIFT)
         out.append(shown)
         base_index += len(verts)

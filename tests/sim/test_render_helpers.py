@@ -162,9 +162,10 @@ def test_the_0d_constants_keep_the_float_arithmetic() -> None:
     assert xc.dtype == np.float32  # a 0-d float64 would have promoted it
 
 
-def test_face_levels_are_face_level() -> None:
+def test_face_levels_are_the_per_face_sum_in_order() -> None:
+    """Each face's level is sky + sun * max(0, (x sx + y sy) + z sz) on its own floats."""
     from invehicle.sim.lighting import Light
-    from invehicle.sim.solid import face_level, face_levels
+    from invehicle.sim.solid import face_levels
 
     rng = np.random.default_rng(6)
     normals = rng.normal(size=(40, 6, 3))
@@ -173,8 +174,12 @@ def test_face_levels_are_face_level() -> None:
         light = Light(sun_elev=float(rng.uniform(-0.1, 1.4)), sun_az=float(rng.uniform(-4, 4)),
                       sun=float(rng.uniform(0, 1)), ambient=float(rng.uniform(0.1, 0.6)),
                       dusk=0.0, haze=0.2)
-        got = face_levels(normals, light)
-        assert got == [[face_level(n, light) for n in solid] for solid in normals]
+        ce = math.cos(light.sun_elev)
+        sx, sy = ce * math.cos(light.sun_az), ce * math.sin(light.sun_az)
+        sz = math.sin(light.sun_elev)
+        want = [[light.ambient * (0.62 + 0.38 * z) + light.sun * max(0.0, x * sx + y * sy + z * sz)
+                 for x, y, z in solid.tolist()] for solid in normals]
+        assert face_levels(normals, light) == want
 
 
 def test_lit_many_is_lit_row_by_row() -> None:
